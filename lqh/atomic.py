@@ -1,0 +1,50 @@
+"""Atomic file writes: a temporary file in the target folder, then ``os.replace``.
+
+A failed or interrupted write leaves any existing file at the path intact and
+no partial file behind.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+from .errors import InputError
+
+
+def check_output_path(path):
+    """Raise InputError unless ``path``'s folder exists and ``path`` is not a folder."""
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"output path is a folder: {path}")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"output folder does not exist: {parent}")
+    return p
+
+
+@contextmanager
+def atomic_open(path, mode="wb"):
+    """Open a temporary file beside ``path``; on success it replaces ``path``."""
+    p = check_output_path(path)
+    fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as fh:
+            yield fh
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def save_npy(path, array):
+    """``np.save`` through :func:`atomic_open` (no ``.npy`` appended)."""
+    import numpy as np
+    with atomic_open(path, "wb") as fh:
+        np.save(fh, np.asarray(array))

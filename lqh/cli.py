@@ -1,0 +1,133 @@
+"""The ``lqh`` command line.
+
+Every error a user can fix (a bad file, a bad mesh, a bad argument) prints
+one line, ``lqh: error: ...``, on stderr and exits with status 2. No output
+file is written then, and an existing one is left untouched.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from .errors import LqhError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, status 2, like every other user error
+        self.exit(2, f"lqh: error: {message}\n")
+
+
+def _add_field(sub):
+    p = sub.add_parser("field", help="compute a (localized) harmonic or biharmonic scalar field",
+                       description="Solve a harmonic/biharmonic field, or its localized quasi- version "
+                                   "(min u^T Q u + lam sum w|u|, u = values at the handles).")
+    p.add_argument("mesh", help="triangle mesh (.obj .off .ply .stl)")
+    p.add_argument("--handles", type=int, nargs="+", required=True, metavar="I", help="handle vertex indices (0-based)")
+    p.add_argument("--values", type=float, nargs="+", metavar="P", help="value at each handle (default 1)")
+    p.add_argument("--fixed", type=int, nargs="+", metavar="J", help="extra constrained vertices")
+    p.add_argument("--fixed-values", type=float, nargs="+", metavar="Q", help="values at the fixed vertices (default 0)")
+    p.add_argument("--energy", choices=["biharmonic", "harmonic"], default="biharmonic")
+    p.add_argument("--global", dest="glob", action="store_true", help="plain (bi)harmonic field, no l1 term")
+    p.add_argument("--lam", type=float, default=None, help="l1 weight lambda > 0 (default 1e4); larger = smaller region")
+    p.add_argument("--discretization", choices=["consistent", "paper"], default="consistent")
+    p.add_argument("--solver", choices=["auto", "local", "osqp", "clarabel"], default="auto")
+    p.add_argument("--tol", type=float, default=1e-6, help="relative KKT tolerance (default 1e-6)")
+    p.add_argument("-o", "--output", metavar="OUT.npy", help="write the field as float64 .npy of length n")
+    p.add_argument("--json", action="store_true", help="print one JSON object with the result")
+    p.set_defaults(func=cmd_field)
+
+
+def cmd_field(args):
+    from .atomic import check_output_path, save_npy
+    from .energy import build_energy
+    from .fields import GlobalField, LocalizedField, check_lam
+    from .mesh import read_mesh
+    import time
+
+    if args.output:
+        check_output_path(args.output)
+    if args.glob and args.lam is not None:
+        raise_input("--global takes no --lam")
+    lam = check_lam(args.lam if args.lam is not None else 1e4) if not args.glob else None
+    mesh = read_mesh(args.mesh)
+    E = build_energy(mesh.V, mesh.F, args.energy, args.discretization)
+    out = {"n_vertices": int(mesh.V.shape[0]), "n_faces": int(mesh.F.shape[0]), "energy": args.energy,
+           "discretization": args.discretization}
+    if args.glob:
+        t0 = time.perf_counter()
+        u = GlobalField(mesh.V, mesh.F, E=E).solve(args.handles, _values(args.values, args.handles),
+                                                   args.fixed, args.fixed_values)
+        out.update(lam=None, solver="direct", status="solved", support_size=int(np.count_nonzero(u)),
+                   objective=float(u @ (E.Q @ u)), kkt_residual=None, iterations=1,
+                   solve_seconds=time.perf_counter() - t0)
+    else:
+        field = LocalizedField(mesh.V, mesh.F, args.energy, args.discretization, args.solver, E=E)
+        res = field.solve(args.handles, args.values, lam, args.fixed, args.fixed_values, tol=args.tol)
+        u = res.u
+        out.update(lam=lam, solver=res.solver, status=res.status, support_size=int(res.support.size),
+                   objective=res.objective, kkt_residual=res.kkt_residual, iterations=res.iterations,
+                   solve_seconds=res.seconds)
+    if args.output:
+        save_npy(args.output, u.astype(np.float64))
+    if args.json:
+        print(json.dumps(out))
+    else:
+        lam_txt = "" if args.glob else f" lam={lam:g}"
+        kkt = "" if out["kkt_residual"] is None else f", KKT residual {out['kkt_residual']:.1e}"
+        print(f"{args.energy} field{lam_txt}: {out['status']} by {out['solver']}, support "
+              f"{out['support_size']}/{out['n_vertices']} vertices{kkt}, {out['solve_seconds'] * 1e3:.1f} ms")
+    return 0 if out["status"] in ("solved", "solved_fallback") else 1
+
+
+def _add_bench(sub):
+    p = sub.add_parser("bench", help="time the local solver against whole-mesh OSQP, Clarabel and a lower bound",
+                       description="Benchmark localized quasi-biharmonic fields: the paper's Table 1 sizes, "
+                                   "icospheres of 2.5k to 640k vertices, then the given meshes. Progress goes "
+                                   "to stderr, the table (or JSON) to stdout.")
+    p.add_argument("meshes", nargs="*", metavar="MESH", help="extra triangle meshes to benchmark")
+    p.add_argument("--quick", action="store_true", help="a small subset that finishes in under a minute")
+    p.add_argument("--json", action="store_true", help="print one JSON object (rows and notes) instead of the table")
+    p.add_argument("--plot", metavar="OUT.png", help="plot time against #V, log-log (needs matplotlib)")
+
+    def cmd_bench(args):
+        from .bench import cmd_bench as run
+        return run(args)
+
+    p.set_defaults(func=cmd_bench)
+
+
+def _values(values, handles):
+    return 1.0 if values is None else values
+
+
+def raise_input(msg):
+    from .errors import InputError
+    raise InputError(msg)
+
+
+def build_parser():
+    parser = _Parser(prog="lqh", description="Localized quasi-(bi)harmonic fields: fields, deformation, merging.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_field(sub)
+    _add_bench(sub)
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except LqhError as exc:
+        print(f"lqh: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("lqh: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

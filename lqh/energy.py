@@ -1,0 +1,138 @@
+"""The quadratic forms and l1 weights of method.md §2, and the KKT certificate.
+
+Every localized field minimises ``E(u) = u^T Q u + lam * sum_i w_i |u_i|``
+subject to ``u_C = p``. This module builds ``Q`` and ``w`` for the four
+(energy, discretization) pairs and measures optimality.
+
+=============  ==============  ======================  ===========
+energy         discretization  Q                       w
+=============  ==============  ======================  ===========
+harmonic       paper           L                       1
+biharmonic     paper           L^T L                   1
+harmonic       consistent      L                       m / A
+biharmonic     consistent      A * L M^-1 L            m / A
+=============  ==============  ======================  ===========
+
+``consistent`` is the ``paper`` energy written on the mesh scaled to unit
+total area (``M~ = M / A``; ``L`` is scale invariant), so ``lam`` means the
+same thing on any remeshing or scaling of the same shape.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from .errors import InputError
+from .operators import cotangent_laplacian, mass_matrix
+
+ENERGIES = ("harmonic", "biharmonic")
+DISCRETIZATIONS = ("consistent", "paper")
+
+
+def check_choice(name, value, choices):
+    if value not in choices:
+        raise InputError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+    return value
+
+
+@dataclass
+class Energy:
+    """``Q`` (n,n) CSR symmetric PSD, ``w`` (n,) l1 weights, plus mesh facts.
+
+    ``referenced`` marks vertices that belong to a face; the others are never
+    part of a solve and stay at zero. ``component`` labels connected components.
+    """
+
+    Q: sp.csr_matrix
+    w: np.ndarray
+    L: sp.csr_matrix
+    m: np.ndarray
+    area: float
+    energy: str
+    discretization: str
+    referenced: np.ndarray
+    component: np.ndarray
+    n_components: int
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n(self):
+        return self.Q.shape[0]
+
+
+def build_energy(V, F, energy="biharmonic", discretization="consistent", L=None, M=None):
+    """Assemble :class:`Energy` for a mesh.
+
+    Parameters
+    ----------
+    V : (n,3) float array
+    F : (m,3) int array
+    energy : {"harmonic", "biharmonic"}
+    discretization : {"consistent", "paper"}
+    L, M : optional precomputed operators (PSD cotangent Laplacian, Voronoi mass).
+    """
+    check_choice("energy", energy, ENERGIES)
+    check_choice("discretization", discretization, DISCRETIZATIONS)
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    n = len(V)
+    if L is None:
+        L = cotangent_laplacian(V, F)
+    if M is None:
+        M = mass_matrix(V, F)
+    m = np.asarray(M.diagonal(), dtype=np.float64).copy()
+    area = float(m.sum())
+    referenced = np.zeros(n, dtype=bool)
+    referenced[F.ravel()] = True
+    ncomp, comp = connected_components(L, directed=False)
+    inv_m = np.zeros(n)
+    inv_m[m > 0] = 1.0 / m[m > 0]
+    if energy == "harmonic":
+        Q = L.copy()
+    elif discretization == "paper":
+        Q = (L.T @ L)
+    else:
+        Q = area * (L @ sp.diags(inv_m) @ L)
+    Q = sp.csr_matrix(Q)
+    Q.sum_duplicates()
+    Q.sort_indices()
+    # Exact symmetry (floating-point products can differ in the last bit).
+    Q = ((Q + Q.T) * 0.5).tocsr()
+    Q.sort_indices()
+    w = np.ones(n) if discretization == "paper" else m / area
+    w[~referenced] = 0.0
+    return Energy(Q=Q, w=w, L=L, m=m, area=area, energy=energy, discretization=discretization,
+                  referenced=referenced, component=comp, n_components=ncomp)
+
+
+def objective(Q, w, lam, u):
+    """``u^T Q u + lam * sum w |u|`` over the whole mesh."""
+    return float(u @ (Q @ u) + lam * np.dot(w, np.abs(u)))
+
+
+def kkt_violation(g, u, lamw):
+    """Per-vertex relative KKT violation (see method.md), for free vertices.
+
+    g : gradient 2 Q u on those vertices, u : values, lamw : lam * w_i > 0.
+    """
+    nz = u != 0
+    r = np.empty(len(u))
+    r[nz] = np.abs(g[nz] + lamw[nz] * np.sign(u[nz])) / lamw[nz]
+    r[~nz] = np.maximum(np.abs(g[~nz]) - lamw[~nz], 0.0) / lamw[~nz]
+    return r
+
+
+def kkt_residual(Q, w, lam, u, free):
+    """Relative KKT residual of the whole-mesh problem: max over free vertices.
+
+    Parameters
+    ----------
+    Q : (n,n) sparse, w : (n,), lam : float, u : (n,), free : (k,) int indices.
+    """
+    if len(free) == 0:
+        return 0.0
+    g = 2.0 * (Q @ u)[free]
+    return float(kkt_violation(g, u[free], lam * w[free]).max())

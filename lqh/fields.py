@@ -1,0 +1,295 @@
+"""Harmonic, biharmonic and localized quasi-(bi)harmonic scalar fields.
+
+Two kinds of object, both "set up once, solve many times":
+
+* :class:`GlobalField` – the classic harmonic (``L u = 0``) or biharmonic
+  (``L M^-1 L u = 0``, or ``L^T L u = 0`` in the ``paper`` discretization)
+  field with Dirichlet constraints. The free block is factored once per
+  constraint set; any number of right-hand sides then costs a solve each.
+* :class:`LocalizedField` – the l1-regularised QP of method.md §2,
+  ``min u^T Q u + lam sum w_i |u_i|  s.t.  u_C = p``, warm-started across
+  consecutive solves.
+
+Vertices that no face references, and vertices in a connected component that
+holds no constraint, are not unknowns: their value is exactly 0.
+
+Examples
+--------
+>>> import numpy as np, lqh
+>>> V, F = lqh.icosphere(2)
+>>> field = lqh.LocalizedField(V, F, energy="biharmonic")
+>>> res = field.solve([0], [1.0], lam=1e4)
+>>> res.status, bool(res.u[0] == 1.0), res.kkt_residual < 1e-6
+('solved', True, True)
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .energy import DISCRETIZATIONS, ENERGIES, build_energy, check_choice, kkt_residual, objective
+from .errors import InputError
+from .solvers import BACKENDS, make_backend
+from .solvers.base import Problem, splu_spd
+
+__all__ = ["FieldResult", "LocalizedField", "GlobalField", "harmonic_field", "biharmonic_field"]
+
+
+@dataclass
+class FieldResult:
+    """The outcome of one localized solve.
+
+    Attributes
+    ----------
+    u : (n,) float64 field; exactly zero outside the support.
+    support : (s,) int64 indices with ``u != 0`` (handles included when their value is non-zero).
+    objective : float, the method.md energy ``u^T Q u + lam sum w |u|``.
+    kkt_residual : float, relative KKT residual of the whole-mesh problem.
+    iterations, factorizations : solver work.
+    seconds : wall time of the solve.
+    solver : backend that produced ``u`` (e.g. ``"local"``, ``"osqp"``).
+    status : ``"solved"`` (certified to ``tol``), ``"solved_fallback"`` (the
+        fast solver gave up, whole-mesh OSQP certified), ``"inaccurate"``
+        (residual above ``tol``: not to be trusted) or ``"failed"``.
+    """
+
+    u: np.ndarray
+    support: np.ndarray
+    objective: float
+    kkt_residual: float
+    iterations: int
+    seconds: float
+    solver: str
+    status: str
+    lam: float
+    tol: float
+    message: str = ""
+    factorizations: int = 0
+
+    @property
+    def ok(self):
+        return self.status in ("solved", "solved_fallback")
+
+
+def _as_index_array(name, idx, n):
+    a = np.atleast_1d(np.asarray(idx))
+    if a.ndim != 1:
+        raise InputError(f"{name} must be a flat list of vertex indices, got shape {a.shape}")
+    if a.size and not np.issubdtype(a.dtype, np.integer):
+        if not np.issubdtype(a.dtype, np.floating) or not np.all(np.isfinite(a)) or np.any(a != np.round(a)):
+            raise InputError(f"{name} must be integer vertex indices, got {a[:5].tolist()}")
+    a = a.astype(np.int64)
+    bad = a[(a < 0) | (a >= n)]
+    if bad.size:
+        raise InputError(f"{name}: vertex index {int(bad[0])} is out of range (the mesh has {n} vertices, 0..{n - 1})")
+    u, counts = np.unique(a, return_counts=True)
+    if np.any(counts > 1):
+        raise InputError(f"{name}: vertex {int(u[counts > 1][0])} is listed twice")
+    return a
+
+
+def _as_values(name, vals, count, default):
+    if vals is None:
+        return np.full(count, float(default))
+    v = np.atleast_1d(np.asarray(vals, dtype=np.float64)).ravel()
+    if v.size == 1 and count != 1:
+        v = np.full(count, v[0])
+    if v.size != count:
+        raise InputError(f"{name} has {v.size} entries but there are {count} vertices to constrain")
+    if not np.all(np.isfinite(v)):
+        raise InputError(f"{name} must be finite, got {v[~np.isfinite(v)][0]}")
+    return v
+
+
+def constraints(n, referenced, handles, values, fixed=None, fixed_values=None):
+    """Validate and merge handles and fixed vertices into ``(C, p)``."""
+    H = _as_index_array("handles", handles, n)
+    if H.size == 0:
+        raise InputError("at least one handle vertex is needed")
+    P = _as_values("values", values, H.size, 1.0)
+    if fixed is None or len(np.atleast_1d(fixed)) == 0:
+        Fx = np.zeros(0, dtype=np.int64)
+        if fixed_values is not None and len(np.atleast_1d(fixed_values)):
+            raise InputError("fixed_values given without fixed vertices")
+    else:
+        Fx = _as_index_array("fixed", fixed, n)
+    Pf = _as_values("fixed_values", fixed_values, Fx.size, 0.0)
+    both = np.intersect1d(H, Fx)
+    if both.size:
+        raise InputError(f"vertex {int(both[0])} is both a handle and a fixed vertex")
+    C = np.concatenate([H, Fx])
+    p = np.concatenate([P, Pf])
+    unref = C[~referenced[C]]
+    if unref.size:
+        raise InputError(f"vertex {int(unref[0])} belongs to no face and cannot be constrained")
+    return C, p
+
+
+def check_lam(lam):
+    try:
+        lam = float(lam)
+    except (TypeError, ValueError):
+        raise InputError(f"lam must be a positive number, got {lam!r}") from None
+    if not np.isfinite(lam) or lam <= 0:
+        raise InputError(f"lam must be positive and finite, got {lam}")
+    return lam
+
+
+def free_vertices(E, C):
+    """Referenced, unconstrained vertices in components that hold a constraint."""
+    mask = E.referenced.copy()
+    if E.n_components > 1:
+        mask &= np.isin(E.component, np.unique(E.component[C]))
+    mask[C] = False
+    return np.flatnonzero(mask)
+
+
+class LocalizedField:
+    """Localized quasi-harmonic or quasi-biharmonic field on one mesh.
+
+    Parameters
+    ----------
+    V : (n,3) or (n,2) float array
+    F : (m,3) int array
+    energy : {"biharmonic", "harmonic"}
+    discretization : {"consistent", "paper"}; see :mod:`lqh.energy`.
+    solver : {"auto", "local", "osqp", "clarabel"}
+    """
+
+    def __init__(self, V, F, energy="biharmonic", discretization="consistent", solver="auto", E=None):
+        check_choice("energy", energy, ENERGIES)
+        check_choice("discretization", discretization, DISCRETIZATIONS)
+        check_choice("solver", solver, BACKENDS)
+        self.V = np.asarray(V, dtype=np.float64)
+        self.F = np.asarray(F, dtype=np.int64)
+        self.energy, self.discretization, self.solver = energy, discretization, solver
+        self.E = E if E is not None else build_energy(self.V, self.F, energy, discretization)
+        self._backends = {}
+        self._free_cache = {}
+
+    @property
+    def n(self):
+        return self.E.n
+
+    def backend(self, name):
+        if name == "auto":
+            name = "local"
+        if name not in self._backends:
+            self._backends[name] = make_backend(name)
+        return self._backends[name]
+
+    def problem(self, handles, values, lam, fixed=None, fixed_values=None, tol=1e-6):
+        C, p = constraints(self.n, self.E.referenced, handles, values, fixed, fixed_values)
+        lam = check_lam(lam)
+        if not (np.isfinite(tol) and tol > 0):
+            raise InputError(f"tol must be positive, got {tol}")
+        key = tuple(C.tolist())
+        free = self._free_cache.get(key)
+        if free is None:
+            free = free_vertices(self.E, C)
+            self._free_cache = {key: free}
+        return Problem(Q=self.E.Q, w=self.E.w, lam=lam, C=C, p=p, free=free, tol=float(tol), key=key,
+                       E=self.E, V=self.V)
+
+    def solve(self, handles, values=None, lam=1.0, fixed=None, fixed_values=None, tol=1e-6, solver=None):
+        """Solve ``min u^T Q u + lam sum w |u|`` with ``u[handles] = values``.
+
+        Parameters
+        ----------
+        handles : (h,) int vertex indices.
+        values : (h,) float, or one float for all handles; default 1.
+        lam : float > 0; larger gives a smaller region.
+        fixed : optional (f,) int extra constrained vertices, value 0 unless
+            ``fixed_values`` says otherwise.
+        tol : relative KKT tolerance a result must meet to be "solved".
+        solver : override the backend chosen at construction.
+
+        Returns
+        -------
+        FieldResult
+        """
+        prob = self.problem(handles, values, lam, fixed, fixed_values, tol)
+        name = solver or self.solver
+        check_choice("solver", name, BACKENDS)
+        t0 = time.perf_counter()
+        out = self.backend(name).solve(prob)
+        used = self.backend(name).name
+        status = out.status
+        if status != "solved" and name in ("auto", "local"):
+            fb = self.backend("osqp").solve(prob)
+            used = f"osqp (fallback from {used}: {out.message})"
+            out = fb
+            status = "solved_fallback" if fb.status == "solved" else fb.status
+        seconds = time.perf_counter() - t0
+        return self._result(prob, out, status, used, seconds)
+
+    def _result(self, prob, out, status, used, seconds):
+        u = out.u
+        res = getattr(out, "kkt", None)
+        if res is None:
+            res = kkt_residual(prob.Q, prob.w, prob.lam, u, prob.free)
+        obj = getattr(out, "objective", None)
+        if obj is None:
+            obj = objective(prob.Q, prob.w, prob.lam, u)
+        return FieldResult(u=u, support=np.flatnonzero(u), objective=obj, kkt_residual=float(res),
+                           iterations=out.iterations, seconds=seconds, solver=used, status=status,
+                           lam=prob.lam, tol=prob.tol, message=out.message, factorizations=out.factorizations)
+
+
+class GlobalField:
+    """Harmonic or biharmonic field with Dirichlet constraints; factor once, solve many.
+
+    Parameters
+    ----------
+    V, F : mesh arrays.
+    energy : {"harmonic", "biharmonic"}
+    discretization : {"consistent", "paper"}: biharmonic uses ``L M^-1 L`` or ``L^T L``.
+    """
+
+    def __init__(self, V, F, energy="biharmonic", discretization="consistent", E=None):
+        self.E = E if E is not None else build_energy(V, F, energy, discretization)
+        self._key = None
+        self._lu = None
+
+    def solve(self, handles, values, fixed=None, fixed_values=None):
+        """Field with ``u[C] = p``; ``values`` may be (h,) or (h,d) for d right-hand sides.
+
+        Free vertices in a component with no constraint stay at 0.
+        """
+        E = self.E
+        vals = np.asarray(values, dtype=np.float64)
+        multi = vals.ndim == 2
+        cols = vals.reshape(len(vals), -1) if multi else vals.reshape(-1, 1)
+        outs = []
+        for j in range(cols.shape[1]):
+            fv = None
+            if fixed_values is not None:
+                fvv = np.asarray(fixed_values, dtype=np.float64)
+                fv = fvv[:, j] if fvv.ndim == 2 else fvv
+            C, p = constraints(E.n, E.referenced, handles, cols[:, j], fixed, fv)
+            outs.append(p)
+        P = np.stack(outs, axis=1)
+        key = tuple(C.tolist())
+        if key != self._key:
+            free = free_vertices(E, C)
+            self._free = free
+            self._lu = splu_spd(E.Q[free][:, free]) if len(free) else None
+            self._QFC = E.Q[free][:, C]
+            self._key = key
+        U = np.zeros((E.n, P.shape[1]))
+        U[C] = P
+        if self._lu is not None:
+            U[self._free] = self._lu.solve(-(self._QFC @ P))
+        return U if multi else U[:, 0]
+
+
+def harmonic_field(V, F, handles, values, fixed=None, fixed_values=None):
+    """One-off harmonic field ``L u = 0`` with ``u[C] = p``."""
+    return GlobalField(V, F, "harmonic").solve(handles, values, fixed, fixed_values)
+
+
+def biharmonic_field(V, F, handles, values, fixed=None, fixed_values=None, discretization="consistent"):
+    """One-off biharmonic field ``L M^-1 L u = 0`` (``L^T L`` for ``paper``) with ``u[C] = p``."""
+    return GlobalField(V, F, "biharmonic", discretization).solve(handles, values, fixed, fixed_values)

@@ -1,0 +1,29 @@
+"""Solver backends for the localized QP, one module per backend.
+
+``min_u  u^T Q u + lam * sum_i w_i |u_i|   s.t.  u_C = p``
+
+* ``local``   – the exact active-set solver whose cost follows the support
+  (:mod:`lqh.solvers.local`); the ``auto`` choice.
+* ``osqp``    – OSQP on the whole mesh, warm-started, with polishing.
+* ``clarabel`` – interior point on the whole mesh, the reference for tests.
+
+Clarabel is optional (``pip install lqh[test]``); asking for it without it
+installed raises :class:`~lqh.errors.SolverError` naming the install command.
+"""
+from .base import Problem, Outcome  # noqa: F401
+
+BACKENDS = ("auto", "local", "osqp", "clarabel")
+
+
+def make_backend(name):
+    from ..errors import SolverError
+    if name == "osqp":
+        from .osqp_backend import OSQPBackend
+        return OSQPBackend()
+    if name == "clarabel":
+        from .clarabel_backend import ClarabelBackend
+        return ClarabelBackend()
+    if name in ("local", "auto"):
+        from .local import LocalBackend
+        return LocalBackend()
+    raise SolverError(f"unknown solver {name!r}; choose one of {', '.join(BACKENDS)}")

@@ -1,0 +1,108 @@
+"""What every backend sees: one localized problem, and what it returns."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+
+@dataclass
+class Problem:
+    """One localized QP, ready for a backend.
+
+    Q : (n,n) CSR, w : (n,) l1 weights, lam : float
+    C : (c,) constrained vertex indices, p : (c,) their values
+    free : (k,) indices of the unknowns: referenced, unconstrained vertices in
+        a component that holds a constraint (all others are exactly zero).
+    key : hashable identity of (C, free) for backends that cache set-ups.
+    """
+
+    Q: sp.csr_matrix
+    w: np.ndarray
+    lam: float
+    C: np.ndarray
+    p: np.ndarray
+    free: np.ndarray
+    tol: float
+    key: tuple
+    E: object = None      # the lqh.energy.Energy this problem came from
+    V: np.ndarray = None  # vertex positions, for geometric first guesses
+
+    @property
+    def n(self):
+        return self.Q.shape[0]
+
+
+@dataclass
+class Outcome:
+    u: np.ndarray            # (n,) full field, handles included
+    iterations: int
+    status: str              # "solved" or "inaccurate" or "failed"
+    message: str = ""
+    factorizations: int = 0
+
+
+def splu_spd(A):
+    """SuperLU of a symmetric positive definite matrix, in symmetric mode.
+
+    Minimum degree on A^T+A with no pivoting is 2-3x faster than the default
+    COLAMD for the Laplacian-like systems here (measured: 5.4 ms against
+    15.5 ms on a 1,066-vertex biharmonic support).
+    """
+    return sla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                    options=dict(SymmetricMode=True))
+
+
+def polish_support(prob, u_guess, zero_mask):
+    """Exact solve on the support suggested by an iterative solver.
+
+    ``zero_mask`` (k,) marks free vertices judged zero. On the rest the
+    stationarity condition ``2 (Q u)_i + lam w_i sign(u_i) = 0`` with the
+    guessed signs is a linear system, solved exactly. Returns the full field.
+    """
+    Q, free = prob.Q, prob.free
+    S = free[~zero_mask]
+    u = np.zeros(prob.n)
+    u[prob.C] = prob.p
+    if len(S):
+        s = np.sign(u_guess[S])
+        rhs = -(Q[S][:, prob.C] @ prob.p) - 0.5 * prob.lam * prob.w[S] * s
+        u[S] = splu_spd(Q[S][:, S]).solve(rhs)
+    return u
+
+
+def refine_support(prob, u, rounds=10):
+    """Correct a nearly right support by the KKT conditions, a few rounds at most.
+
+    Used after an interior-point solve, whose tiny values cannot tell a
+    vertex with ``u_i = 1e-12`` from a zero: vertices that violate
+    ``|g_i| <= lam w_i`` enter with sign ``-sign(g_i)``, vertices whose sign
+    disagrees with the guess leave, and the support system is re-solved.
+    Returns ``(u, rounds used)``; the caller checks the certificate.
+    """
+    Q, free, lam = prob.Q, prob.free, prob.lam
+    is_free = np.zeros(prob.n, dtype=bool)
+    is_free[free] = True
+    for k in range(rounds):
+        g = 2.0 * (Q @ u)
+        lw = lam * prob.w
+        S = np.flatnonzero((u != 0) & is_free)
+        s = np.sign(u[S])
+        viol = np.flatnonzero(is_free & (u == 0) & (np.abs(g) > lw * (1 + 1e-9)))
+        if viol.size == 0:
+            return u, k
+        S = np.concatenate([S, viol])
+        s = np.concatenate([s, -np.sign(g[viol])])
+        for _ in range(rounds):
+            rhs = -(Q[S][:, prob.C] @ prob.p) - 0.5 * lam * prob.w[S] * s
+            x = splu_spd(Q[S][:, S]).solve(rhs)
+            bad = np.sign(x) != s
+            if not bad.any():
+                break
+            S, s = S[~bad], s[~bad]
+        u = np.zeros(prob.n)
+        u[prob.C] = prob.p
+        u[S] = x
+    return u, rounds

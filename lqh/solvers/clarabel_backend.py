@@ -1,0 +1,71 @@
+"""Clarabel interior point on the whole mesh: the independent reference.
+
+Same split formulation as the OSQP backend, with the non-negative cone.
+Interior-point iterates are never exactly zero, so the support is read off by
+thresholding ``|u|`` at several relative levels; for each, the stationarity
+system on the candidate support is solved exactly and the KKT certificate
+decides. The first candidate that certifies is returned; if none does, a
+few KKT-driven support corrections follow (a vertex whose true value is
+1e-12 is invisible to an interior point at 1e-10), and if the certificate
+still fails the status is "inaccurate".
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..energy import kkt_residual, objective
+from ..errors import SolverError
+from .base import Outcome, polish_support, refine_support
+
+
+class ClarabelBackend:
+    name = "clarabel"
+
+    def __init__(self, tol=1e-10):
+        self.tol = tol
+        self.raw_objective = None
+
+    def solve(self, prob):
+        try:
+            import clarabel
+        except ImportError as exc:  # pragma: no cover - depends on the install
+            raise SolverError("the clarabel solver is not installed; pip install 'lqh[test]' "
+                              "or pip install clarabel") from exc
+        free, k = prob.free, len(prob.free)
+        u = np.zeros(prob.n)
+        u[prob.C] = prob.p
+        if k == 0:
+            return Outcome(u, 0, "solved")
+        QFF = prob.Q[free][:, free]
+        c = prob.Q[free][:, prob.C] @ prob.p
+        lw = prob.lam * prob.w[free]
+        P = sp.triu(2.0 * sp.bmat([[QFF, -QFF], [-QFF, QFF]]), format="csc")
+        q = np.concatenate([2 * c + lw, -2 * c + lw])
+        A = -sp.identity(2 * k, format="csc")
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        st.tol_gap_abs = st.tol_gap_rel = st.tol_feas = self.tol
+        st.max_iter = 500
+        solver = clarabel.DefaultSolver(P, q, A, np.zeros(2 * k), [clarabel.NonnegativeConeT(2 * k)], st)
+        sol = solver.solve()
+        x = np.asarray(sol.x)
+        uf = x[:k] - x[k:]
+        u_raw = u.copy()
+        u_raw[free] = uf
+        self.raw_objective = objective(prob.Q, prob.w, prob.lam, u_raw)
+        scale = max(np.abs(uf).max(), np.abs(prob.p).max())
+        best, best_res = u_raw, np.inf
+        for rel in (1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3):
+            cand = polish_support(prob, u_raw, np.abs(uf) <= rel * scale)
+            res = kkt_residual(prob.Q, prob.w, prob.lam, cand, free)
+            if res < best_res:
+                best, best_res = cand, res
+            if res <= prob.tol:
+                break
+        if best_res > prob.tol:
+            best, _ = refine_support(prob, best)
+            best_res = kkt_residual(prob.Q, prob.w, prob.lam, best, free)
+        status = "solved" if best_res <= prob.tol else "inaccurate"
+        msg = "" if status == "solved" else f"no rounding of the interior point certified (KKT {best_res:.2e})"
+        return Outcome(best, int(sol.iterations), status, msg)

@@ -1,0 +1,102 @@
+"""OSQP on the whole mesh, kept alive across solves for warm starts.
+
+The l1 term is an epigraph, ``|u_i| <= t_i``:
+
+    min  1/2 [u;t]^T P [u;t] + q^T [u;t],   P = [[2 Q_FF, 0], [0, 0]],
+         q = [2c; lam w],  c = Q_FC p,      s.t.  u - t <= 0 <= u + t.
+
+(The split ``u = a - b`` is the other textbook form; its KKT matrix couples
+``a`` and ``b`` through ``Q`` and factors about 3x slower here.)
+
+New handle values or a new ``lam`` change only ``q``: an ``update`` plus a
+warm start, never a new set-up (and never a refactorisation). With polishing,
+a bound is active exactly where its dual is non-zero; a vertex whose two
+bounds are both active is an exact zero. The KKT certificate is checked after
+every solve. When OSQP's own polish misses it (it often does at loose
+tolerances on ill-conditioned biharmonic systems), the support OSQP found is
+corrected by a few KKT-driven exact re-solves on the support
+(:func:`~lqh.solvers.base.refine_support`), the same "equivalent step" as
+polishing; only if that fails too is the tolerance tightened and OSQP re-run.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..energy import kkt_residual
+from .base import Outcome, refine_support
+
+_SETTINGS = dict(polishing=True, warm_starting=True, verbose=False, max_iter=50_000,
+                 polish_refine_iter=10, adaptive_rho=True)
+
+
+class OSQPBackend:
+    name = "osqp"
+
+    def __init__(self, eps=1e-5, time_limit=0.0):
+        self.eps = eps
+        self.time_limit = time_limit
+        self._key = None
+        self._solver = None
+        self._c_op = None
+
+    def _setup(self, prob, q):
+        import osqp
+        free = prob.free
+        QFF = prob.Q[free][:, free]
+        k = len(free)
+        P = sp.triu(sp.block_diag([2.0 * QFF, sp.csc_matrix((k, k))]), format="csc")
+        I = sp.identity(k, format="csc")
+        A = sp.bmat([[I, -I], [I, I]], format="csc")
+        lo = np.concatenate([np.full(k, -np.inf), np.zeros(k)])
+        hi = np.concatenate([np.zeros(k), np.full(k, np.inf)])
+        s = osqp.OSQP()
+        s.setup(P, q, A, lo, hi, eps_abs=self.eps, eps_rel=self.eps,
+                time_limit=self.time_limit if self.time_limit > 0 else 1e10, **_SETTINGS)
+        self._solver, self._key = s, prob.key
+        self._c_op = prob.Q[free][:, prob.C]
+        self._eps_now = self.eps
+
+    def solve(self, prob):
+        free, k = prob.free, len(prob.free)
+        u = np.zeros(prob.n)
+        u[prob.C] = prob.p
+        if k == 0:
+            return Outcome(u, 0, "solved")
+        if self._key != prob.key:
+            self._solver = None
+        lw = prob.lam * prob.w[free]
+        c = (self._c_op @ prob.p) if self._solver is not None else prob.Q[free][:, prob.C] @ prob.p
+        q = np.concatenate([2 * c, lw])
+        if self._solver is None:
+            self._setup(prob, q)
+        else:
+            self._solver.update(q=q)
+        iters, status, res = 0, "failed", np.inf
+        eps = self.eps
+        for _attempt in range(3):
+            r = self._solver.solve(raise_error=False)
+            iters += int(r.info.iter)
+            if r.x is None or not np.all(np.isfinite(r.x)):
+                status = "failed"
+                break
+            zero = (r.y[:k] != 0) & (r.y[k:] != 0)
+            uf = r.x[:k].copy()
+            uf[zero] = 0.0
+            u[free] = uf
+            res = kkt_residual(prob.Q, prob.w, prob.lam, u, free)
+            if res > prob.tol:
+                u, _ = refine_support(prob, u)
+                res = kkt_residual(prob.Q, prob.w, prob.lam, u, free)
+            if res <= prob.tol:
+                status = "solved"
+                break
+            status = "inaccurate"
+            eps *= 1e-2
+            if eps < 1e-13:
+                break
+            self._solver.update_settings(eps_abs=eps, eps_rel=eps)
+        if eps != self.eps:
+            self._solver.update_settings(eps_abs=self.eps, eps_rel=self.eps)
+        msg = "" if status == "solved" else f"OSQP reached KKT residual {res:.2e} > tol {prob.tol:.1e}"
+        return Outcome(u, iters, status, msg)

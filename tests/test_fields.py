@@ -1,0 +1,201 @@
+import numpy as np
+import pytest
+
+import lqh
+from lqh.errors import InputError
+from reference import assert_matches_reference
+
+from lqh.solvers.local import lam_for_radius
+
+
+def sphere_angle(V, handle, support):
+    """Largest angle (degrees) between the handle and a support vertex on the unit sphere."""
+    c = V[support] @ V[handle] / (np.linalg.norm(V[support], axis=1) * np.linalg.norm(V[handle]))
+    return np.degrees(np.arccos(np.clip(c.min(), -1, 1)))
+
+
+# ---- global fields against analytic solutions ---------------------------------
+
+def boundary_rings(V, F, rings):
+    L = lqh.cotangent_laplacian(V, F)
+    b = np.zeros(len(V), dtype=bool)
+    x, y = V[:, 0], V[:, 1]
+    b[(x <= x.min() + 1e-12) | (x >= x.max() - 1e-12) | (y <= y.min() + 1e-12) | (y >= y.max() - 1e-12)] = True
+    for _ in range(rings):
+        b |= (abs(L) @ b.astype(float)) != 0
+    return np.flatnonzero(b)
+
+
+def test_harmonic_reproduces_linear_functions():
+    V, F = lqh.grid(15, 11, 3.0, 2.0)
+    f = 0.3 * V[:, 0] - 1.7 * V[:, 1] + 0.5
+    B = boundary_rings(V, F, 0)
+    u = lqh.harmonic_field(V, F, B, f[B])
+    np.testing.assert_allclose(u, f, atol=1e-12)
+
+
+@pytest.mark.parametrize("discretization", ["consistent", "paper"])
+def test_biharmonic_reproduces_linear_functions(discretization):
+    V, F = lqh.grid(15, 11, 3.0, 2.0)
+    f = -0.8 * V[:, 0] + 0.25 * V[:, 1] + 2.0
+    B = boundary_rings(V, F, 1)                 # boundary plus one ring: L f = 0 beyond it
+    u = lqh.biharmonic_field(V, F, B, f[B], discretization=discretization)
+    np.testing.assert_allclose(u, f, atol=1e-10)
+
+
+def test_global_field_many_right_hand_sides():
+    V, F = lqh.grid(12, 10)
+    B = boundary_rings(V, F, 1)
+    G = lqh.GlobalField(V, F, "biharmonic")
+    P = np.column_stack([V[B, 0], V[B, 1], V[B, 0] * 0 + 1])
+    U = G.solve(B, P)
+    np.testing.assert_allclose(U, np.column_stack([V[:, 0], V[:, 1], np.ones(len(V))]), atol=1e-10)
+
+
+# ---- localized fields against Clarabel ---------------------------------------------
+
+def _cases():
+    sphere = lqh.icosphere(3)
+    bar = lqh.bar(41, 6)
+    out = []
+    for mesh_name, (V, F), handle in [("sphere", sphere, 0), ("bar", bar, 2 * 41 + 40)]:
+        for energy in ("biharmonic", "harmonic"):
+            for disc in ("consistent", "paper"):
+                out.append(pytest.param(V, F, handle, energy, disc, id=f"{mesh_name}-{energy}-{disc}"))
+    return out
+
+
+@pytest.mark.parametrize("V,F,handle,energy,disc", _cases())
+@pytest.mark.parametrize("solver", ["local", "osqp"])
+def test_localized_matches_clarabel(V, F, handle, energy, disc, solver):
+    field = lqh.LocalizedField(V, F, energy=energy, discretization=disc, solver=solver)
+    E = field.E
+    diag = np.sqrt(E.area)
+    for frac in (0.15, 0.3, 0.5):
+        lam = lam_for_radius(E, handle, 1.0, frac * diag)
+        res = field.solve([handle], [1.0], lam)
+        assert res.status == "solved", res.message
+        assert res.kkt_residual <= 1e-6
+        assert res.u[handle] == 1.0
+        assert 1 < len(res.support) < E.n
+        assert_matches_reference(field.problem([handle], [1.0], lam), res.u)
+
+
+def test_several_handles_and_fixed_match_clarabel():
+    V, F = lqh.icosphere(3)
+    for solver in ("local", "osqp"):
+        field = lqh.LocalizedField(V, F, solver=solver)
+        res = field.solve([0, 5, 9], [1.0, -0.5, 0.7], 3e4, fixed=[30, 31], fixed_values=[0.2, 0.0])
+        assert res.status == "solved"
+        np.testing.assert_array_equal(res.u[[0, 5, 9, 30, 31]], [1.0, -0.5, 0.7, 0.2, 0.0])
+        assert_matches_reference(field.problem([0, 5, 9], [1.0, -0.5, 0.7], 3e4, [30, 31], [0.2, 0.0]), res.u)
+
+
+def test_warm_started_solves_match_cold_reference():
+    V, F = lqh.icosphere(3)
+    field = lqh.LocalizedField(V, F)
+    for p, lam in [(1.0, 2e4), (1.05, 2e4), (1.05, 2.2e4), (0.9, 1.8e4), (0.9, 1.8e4)]:
+        res = field.solve([7], [p], lam)
+        assert res.status == "solved"
+        assert_matches_reference(field.problem([7], [p], lam), res.u)
+
+
+@pytest.mark.parametrize("energy", ["biharmonic", "harmonic"])
+@pytest.mark.parametrize("disc", ["consistent", "paper"])
+def test_support_shrinks_as_lam_grows(energy, disc):
+    V, F = lqh.icosphere(4)
+    field = lqh.LocalizedField(V, F, energy=energy, discretization=disc)
+    lam0 = lam_for_radius(field.E, 0, 1.0, 0.6)
+    sizes = []
+    for lam in lam0 * np.geomspace(0.2, 50, 9):
+        res = field.solve([0], [1.0], lam)
+        assert res.status == "solved"
+        sizes.append(len(res.support))
+    assert sizes == sorted(sizes, reverse=True)
+    assert sizes[0] > sizes[-1]
+
+
+def test_consistent_is_resolution_invariant_and_paper_is_not():
+    coarse, fine = lqh.icosphere(4), lqh.icosphere(5)        # 2,562 and 10,242 vertices
+    ang = {}
+    for disc, lam in [("consistent", 4.7e4), ("paper", 0.3)]:
+        for name, (V, F) in [("coarse", coarse), ("fine", fine)]:
+            res = lqh.LocalizedField(V, F, discretization=disc).solve([0], [0.3], lam)
+            assert res.status == "solved"
+            ang[disc, name] = sphere_angle(V, 0, res.support)
+    c = ang["consistent", "coarse"], ang["consistent", "fine"]
+    assert abs(c[0] - c[1]) <= 0.10 * max(c)
+    p = ang["paper", "coarse"], ang["paper", "fine"]
+    assert p[1] < 0.6 * p[0]                   # the paper's region shrinks with the mesh size
+
+
+def test_consistent_is_scale_invariant():
+    V, F = lqh.icosphere(4)
+    a = lqh.LocalizedField(V, F).solve([3], [1.0], 5e4)
+    b = lqh.LocalizedField(10.0 * V, F).solve([3], [1.0], 5e4)
+    np.testing.assert_array_equal(a.support, b.support)
+    np.testing.assert_allclose(a.u, b.u, rtol=1e-9, atol=1e-12)
+
+
+def test_component_without_handle_stays_zero():
+    V1, F1 = lqh.icosphere(2)
+    V = np.vstack([V1, V1 + [3.0, 0, 0]])
+    F = np.vstack([F1, F1 + len(V1)])
+    res = lqh.LocalizedField(V, F).solve([0], [1.0], 1e3)
+    assert res.status == "solved"
+    assert np.all(res.u[len(V1):] == 0)
+    g = lqh.biharmonic_field(V, F, [0, 1], [1.0, 0.0])
+    assert np.all(g[len(V1):] == 0)
+
+
+# ---- paper Fig. 1 -------------------------------------------------------------------
+
+def test_fig1_bar_fields():
+    mesh = lqh.read_mesh(__import__("pathlib").Path(__file__).resolve().parents[1] / "assets" / "bar.obj")
+    V, F = mesh.V, mesh.F
+    x = V[:, 0]
+    left, right = np.flatnonzero(x == x.min()), np.flatnonzero(x == x.max())
+    C = np.concatenate([left, right])
+    vals = np.concatenate([np.zeros(len(left)), np.ones(len(right))])
+    for u in (lqh.harmonic_field(V, F, C, vals), lqh.biharmonic_field(V, F, C, vals)):
+        inner = (x > x.min()) & (x < x.max())
+        assert np.all(u[inner] > 0) and np.all(u[inner] < 1)      # spans the whole domain
+    supports = {}
+    for energy in ("harmonic", "biharmonic"):
+        res = lqh.LocalizedField(V, F, energy=energy).solve(right, 1.0, lam=100.0)
+        assert res.status == "solved"
+        supports[energy] = x[res.support].min()
+        assert np.count_nonzero(res.u) < 0.6 * len(V)             # zero over a large part
+    assert supports["harmonic"] > supports["biharmonic"]          # narrower quasi-harmonic support
+
+
+# ---- errors ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(handles=[0], values=[1.0], lam=0.0), "lam must be positive"),
+    (dict(handles=[0], values=[1.0], lam=-1.0), "lam must be positive"),
+    (dict(handles=[0], values=[1.0], lam=float("nan")), "lam must be positive"),
+    (dict(handles=[0], values=[1.0], lam=float("inf")), "lam must be positive"),
+    (dict(handles=[0, 0], values=[1.0, 1.0], lam=1.0), "listed twice"),
+    (dict(handles=[999], values=[1.0], lam=1.0), "out of range"),
+    (dict(handles=[-1], values=[1.0], lam=1.0), "out of range"),
+    (dict(handles=[0, 1], values=[1.0, 2.0, 3.0], lam=1.0), "has 3 entries"),
+    (dict(handles=[0], values=[float("nan")], lam=1.0), "must be finite"),
+    (dict(handles=[0], values=[1.0], lam=1.0, fixed=[0]), "both a handle and a fixed"),
+    (dict(handles=[], values=[], lam=1.0), "at least one handle"),
+    (dict(handles=[0.5], values=[1.0], lam=1.0), "integer"),
+])
+def test_solve_errors(kwargs, match):
+    V, F = lqh.icosphere(1)
+    with pytest.raises(InputError, match=match):
+        lqh.LocalizedField(V, F).solve(**kwargs)
+
+
+def test_bad_choices():
+    V, F = lqh.icosphere(1)
+    with pytest.raises(InputError, match="energy must be one of"):
+        lqh.LocalizedField(V, F, energy="triharmonic")
+    with pytest.raises(InputError, match="discretization must be one of"):
+        lqh.LocalizedField(V, F, discretization="fancy")
+    with pytest.raises(InputError, match="solver must be one of"):
+        lqh.LocalizedField(V, F, solver="mosek")
