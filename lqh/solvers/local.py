@@ -87,8 +87,7 @@ class LocalBackend:
         self._Q = None
         self._key = None
         self._warm = None
-        self._lu_S = None
-        self._lu = None
+        self._base = None
         self.trace = []
 
     # ----- local sparse kernels ---------------------------------------------
@@ -101,12 +100,12 @@ class LocalBackend:
             self._loc = np.full(Q.shape[0], -1, dtype=np.int64)
             self._key = None
             self._warm = None
-            self._lu_S = self._lu = None
+            self._base = None
         if self._key != prob.key:
             self._is_free = np.zeros(Q.shape[0], dtype=bool)
             self._is_free[prob.free] = True
             self._key = prob.key
-            self._lu_S = self._lu = None
+            self._base = None
 
     def _gather(self, idx, indptr=None, indices=None, data=None):
         """Rows ``idx`` of a CSR matrix as (row position, column, value) triples."""
@@ -140,12 +139,24 @@ class LocalBackend:
         return sp.csc_matrix((v[keep], (r[keep], lc[keep])), shape=(len(S), len(S)))
 
     def _factor(self, S):
-        """LU of Q_SS, reused when S is unchanged since the last call."""
-        if self._lu_S is not None and len(self._lu_S) == len(S) and np.array_equal(self._lu_S, S):
-            return self._lu, False
-        self._lu = splu_spd(self._submatrix(S))
-        self._lu_S = S.copy()
-        return self._lu, True
+        """A solver for ``Q_SS``, reusing the cached factorisation of a base set.
+
+        When S differs from the base set B by a few vertices (added set A,
+        dropped set D), ``Q_SS`` is solved through the bordered system
+        ``[[Q_BB, Q_BA, E_D], [Q_AB, Q_AA, 0], [E_D^T, 0, 0]]`` by block
+        elimination with the base factor: one triangular solve per changed
+        vertex (cached across iterations) and a small dense Schur complement,
+        instead of a new sparse factorisation. Returns (solver, refactored).
+        """
+        base = self._base
+        if base is not None:
+            if len(base.B) == len(S) and np.array_equal(base.B, S):
+                return base, False
+            upd = base.update(S, self)
+            if upd is not None:
+                return upd, False
+        self._base = _BaseFactor(S, splu_spd(self._submatrix(S)))
+        return self._base, True
 
     # ----- first guess ------------------------------------------------------------
     def _guess(self, prob):
@@ -349,3 +360,74 @@ class LocalBackend:
             xt[hit] = 0.0
         keep = xt != 0
         return S[keep], np.sign(xt[keep]), xt[keep], tbest
+
+
+class _BaseFactor:
+    """Sparse LU of ``Q_BB`` for a base set B, plus cached border solves."""
+
+    max_changes = 64
+
+    def __init__(self, B, lu):
+        self.B, self.lu = B, lu
+        self.cols = {}            # vertex -> Q_BB^-1 K column (K = Q_Bv or e_v)
+
+    def solve(self, rhs):
+        return self.lu.solve(rhs)
+
+    def _column(self, v, kind, owner):
+        key = (v, kind)
+        z = self.cols.get(key)
+        if z is None:
+            if kind == "add":
+                r, c, val = owner._gather(np.array([v]))
+                pos = owner._positions(self.B, c)
+                k = np.zeros(len(self.B))
+                hit = pos >= 0
+                k[pos[hit]] = val[hit]
+            else:
+                k = np.zeros(len(self.B))
+                k[np.searchsorted(self.B, v)] = 1.0
+            z = (k, self.lu.solve(k))
+            self.cols[key] = z
+        return z
+
+    def update(self, S, owner):
+        B = self.B
+        A = np.setdiff1d(S, B, assume_unique=True)
+        D = np.setdiff1d(B, S, assume_unique=True)
+        k = len(A) + len(D)
+        if k > min(self.max_changes, max(8, len(B) // 8)):
+            return None
+        return _Bordered(self, S, A, D, owner)
+
+
+class _Bordered:
+    """Solve ``Q_SS x = r`` from a base factor by block elimination."""
+
+    def __init__(self, base, S, A, D, owner):
+        import scipy.linalg as sla
+        self.base, self.S, self.A, self.D = base, S, A, D
+        cols = [base._column(int(v), "add", owner) for v in A] + [base._column(int(v), "drop", owner) for v in D]
+        self.K = np.column_stack([c[0] for c in cols])
+        self.Z = np.column_stack([c[1] for c in cols])
+        na = len(A)
+        T = np.zeros((len(cols), len(cols)))
+        if na:
+            T[:na, :na] = owner._submatrix(A).toarray()
+        self.schur = sla.lu_factor(T - self.K.T @ self.Z)
+        self.posB = owner._positions(S, base.B)        # where base rows land in S (-1: dropped)
+        self.posA = owner._positions(S, A)
+
+    def solve(self, rhs):
+        import scipy.linalg as sla
+        keepB = self.posB >= 0
+        rB = np.zeros(len(self.base.B))
+        rB[keepB] = rhs[self.posB[keepB]]
+        zb = self.base.lu.solve(rB)
+        top = np.concatenate([rhs[self.posA], np.zeros(len(self.D))])
+        y = sla.lu_solve(self.schur, top - self.K.T @ zb)
+        xB = zb - self.Z @ y
+        x = np.empty(len(self.S))
+        x[self.posB[keepB]] = xB[keepB]
+        x[self.posA] = y[:len(self.A)]
+        return x
