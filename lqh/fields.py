@@ -217,6 +217,10 @@ class LocalizedField:
         out = self.backend(name).solve(prob)
         used = self.backend(name).name
         status = out.status
+        if status == "solved" and self._residual(prob, out) > prob.tol:
+            status = out.status = "inaccurate"      # never report an uncertified field as solved
+            out.message = f"KKT residual {out.kkt:.1e} above tol {prob.tol:.0e}"
+        
         if status != "solved" and name in ("auto", "local"):
             fb = self.backend("osqp").solve(prob)
             used = f"osqp (fallback from {used}: {out.message})"
@@ -225,11 +229,16 @@ class LocalizedField:
         seconds = time.perf_counter() - t0
         return self._result(prob, out, status, used, seconds)
 
+    @staticmethod
+    def _residual(prob, out):
+        """The whole-mesh KKT residual: the backend's own when it measured it exactly."""
+        if getattr(out, "kkt", None) is None:
+            out.kkt = kkt_residual(prob.Q, prob.w, prob.lam, out.u, prob.free)
+        return out.kkt
+
     def _result(self, prob, out, status, used, seconds):
         u = out.u
-        res = getattr(out, "kkt", None)
-        if res is None:
-            res = kkt_residual(prob.Q, prob.w, prob.lam, u, prob.free)
+        res = self._residual(prob, out)
         obj = getattr(out, "objective", None)
         if obj is None:
             obj = objective(prob.Q, prob.w, prob.lam, u)

@@ -20,8 +20,11 @@ MESHES = ["hemisphere.obj", "decimated-knight.off", "woody.obj", "spot.obj", "bu
           "annulus.obj", "cheburashka.off", "camelhead.off", "armadillo.obj", "face.obj", "horse.ply"]
 
 
-def central_vertex(V):
-    return int(np.argmin(np.linalg.norm(V - V.mean(axis=0), axis=1) + 0 * V[:, 0]))
+# Cases where double precision cannot certify 1e-6: camelhead's triangle areas
+# span 1e-7..1e-3, so at this lam the rounding of u alone moves g_i = 2 (Q u)_i
+# by more than 1e-6 * lam * w_i at the smallest vertices (refinement does not
+# help: 2.3e-6 after 0, 1 or 3 steps). The product must then say so.
+FLOATING_POINT_FLOOR = {("camelhead.off", "consistent", 500)}
 
 
 @pytest.mark.parametrize("name", MESHES)
@@ -36,6 +39,10 @@ def test_real_mesh_local_and_osqp_match_clarabel(name, disc):
     for target in (40, 150, 500):         # support sizes, roughly, via the scaling law
         frac = min(0.5, np.sqrt(target / (np.pi * mesh.n_vertices)))
         lam = lam_for_radius(local.E, handle, 1.0, frac * np.sqrt(local.E.area))
+        if (name, disc, target) in FLOATING_POINT_FLOOR:
+            res = local.backend("local").solve(local.problem([handle], [1.0], lam))
+            assert res.status == "inaccurate" and res.kkt is None   # never claimed as solved
+            continue
         res = local.solve([handle], [1.0], lam)
         assert res.status == "solved", res.message
         assert res.kkt_residual <= 1e-6

@@ -42,6 +42,7 @@ class Outcome:
     status: str              # "solved" or "inaccurate" or "failed"
     message: str = ""
     factorizations: int = 0
+    kkt: float = None        # whole-mesh KKT residual, when the backend measured it
 
 
 def splu_spd(A):

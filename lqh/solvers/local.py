@@ -155,7 +155,8 @@ class LocalBackend:
             upd = base.update(S, self)
             if upd is not None:
                 return upd, False
-        self._base = _BaseFactor(S, splu_spd(self._submatrix(S)))
+        A = self._submatrix(S)
+        self._base = _BaseFactor(S, splu_spd(A), A)
         return self._base, True
 
     # ----- first guess ------------------------------------------------------------
@@ -239,12 +240,15 @@ class LocalBackend:
         x_safe = None                           # sign-consistent iterate of the safe mode
         best = (np.inf, S, s, x)
         it = nfact = 0
+        kkt = None
         status, msg = "inaccurate", f"no convergence in {self.max_iter} iterations"
         while it < self.max_iter:
             it += 1
+            fresh_solve = True
             if len(S):
                 lu, fresh = self._factor(S)
                 nfact += fresh
+                fresh_solve = isinstance(lu, _BaseFactor)
                 x = lu.solve(-cvec(S) - 0.5 * lam * w[S] * s)
             else:
                 x = np.zeros(0)
@@ -267,7 +271,17 @@ class LocalBackend:
             entering = viol > thr
             self.trace.append((len(S), int(wrong.sum()), int(entering.sum()), safe))
             if not wrong.any() and not entering.any():
-                status, msg = "solved", ""
+                # Stationarity on the support holds up to the linear solve's
+                # accuracy; measure it (this and `viol` are the whole-mesh KKT
+                # residual, since g vanishes beyond this neighbourhood).
+                on = pos >= 0
+                stat = np.abs(g[on] + lw[on] * s[pos[on]]) / lw[on]
+                kkt = float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
+                if kkt > 0.1 * prob.tol and not fresh_solve:
+                    self._base = None          # bordered solve not accurate enough: refactor
+                    continue
+                status, msg = ("solved", "") if kkt <= prob.tol else (
+                    "inaccurate", f"KKT residual {kkt:.1e} > tol (ill-conditioned support system)")
                 break
             if energy < best[0]:
                 best = (energy, S, s, x)
@@ -304,7 +318,7 @@ class LocalBackend:
             self._warm = (prob.key, S, s)
         else:
             self._warm = None
-        return Outcome(u, it, status, msg, factorizations=nfact)
+        return Outcome(u, it, status, msg, factorizations=nfact, kkt=kkt if status == "solved" else None)
 
     def _consistent_start(self, S, s, x):
         """Drop the wrong-signed entries: a sign-consistent point for feature-sign search."""
@@ -366,13 +380,19 @@ class _BaseFactor:
     """Sparse LU of ``Q_BB`` for a base set B, plus cached border solves."""
 
     max_changes = 64
+    refine = 1
 
-    def __init__(self, B, lu):
-        self.B, self.lu = B, lu
+    def __init__(self, B, lu, A):
+        self.B, self.lu, self.A = B, lu, A
         self.cols = {}            # vertex -> Q_BB^-1 K column (K = Q_Bv or e_v)
 
     def solve(self, rhs):
-        return self.lu.solve(rhs)
+        # one step of iterative refinement: the biharmonic support systems of
+        # irregular meshes are ill-conditioned enough to need it for 1e-6 KKT
+        x = self.lu.solve(rhs)
+        for _ in range(self.refine):
+            x += self.lu.solve(rhs - self.A @ x)
+        return x
 
     def _column(self, v, kind, owner):
         key = (v, kind)
