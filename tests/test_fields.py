@@ -160,13 +160,16 @@ def test_fig1_bar_fields():
     for u in (lqh.harmonic_field(V, F, C, vals), lqh.biharmonic_field(V, F, C, vals)):
         inner = (x > x.min()) & (x < x.max())
         assert np.all(u[inner] > 0) and np.all(u[inner] < 1)      # spans the whole domain
-    supports = {}
-    for energy in ("harmonic", "biharmonic"):
-        res = lqh.LocalizedField(V, F, energy=energy).solve(right, 1.0, lam=100.0)
-        assert res.status == "solved"
-        supports[energy] = x[res.support].min()
-        assert np.count_nonzero(res.u) < 0.6 * len(V)             # zero over a large part
-    assert supports["harmonic"] > supports["biharmonic"]          # narrower quasi-harmonic support
+    # lam = 1 in the paper's discretization (the setting), and lam = 100
+    # in the consistent one, where both fields reach well into the bar.
+    for disc, lam in (("paper", 1.0), ("consistent", 100.0)):
+        supports = {}
+        for energy in ("harmonic", "biharmonic"):
+            res = lqh.LocalizedField(V, F, energy=energy, discretization=disc).solve(right, 1.0, lam=lam)
+            assert res.status == "solved"
+            supports[energy] = x[res.support].min()
+            assert np.count_nonzero(res.u) < 0.6 * len(V)         # zero over a large part
+        assert supports["harmonic"] > supports["biharmonic"]      # narrower quasi-harmonic support
 
 
 # ---- errors ---------------------------------------------------------------------------
