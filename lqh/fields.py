@@ -222,7 +222,10 @@ class LocalizedField:
             out.message = f"KKT residual {out.kkt:.1e} above tol {prob.tol:.0e}"
         
         if status != "solved" and name in ("auto", "local"):
-            fb = self.backend("osqp").solve(prob)
+            if "osqp_fallback" not in self._backends:
+                from .solvers.osqp_backend import OSQPBackend
+                self._backends["osqp_fallback"] = OSQPBackend(time_limit=60.0)   # never hang the caller
+            fb = self._backends["osqp_fallback"].solve(prob)
             used = f"osqp (fallback from {used}: {out.message})"
             out = fb
             status = "solved_fallback" if fb.status == "solved" else fb.status

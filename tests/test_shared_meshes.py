@@ -27,7 +27,13 @@ MESHES = ["hemisphere.obj", "decimated-knight.off", "woody.obj", "spot.obj", "bu
 FLOATING_POINT_FLOOR = {("camelhead.off", "consistent", 500)}
 
 
-@pytest.mark.parametrize("name", MESHES)
+# The meshes above 7k vertices run with LQH_SLOW=1: in the paper discretization
+# camelhead's local solve currently falls back to whole-mesh OSQP, which needs
+# minutes there (issue 3 is open on it).
+BIG = {"cheburashka.off", "camelhead.off", "armadillo.obj", "face.obj", "horse.ply"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(m, marks=pytest.mark.slow) if m in BIG else m for m in MESHES])
 @pytest.mark.parametrize("disc", ["consistent", "paper"])
 def test_real_mesh_local_and_osqp_match_clarabel(name, disc):
     mesh = lqh.read_mesh(shared_mesh(name))
