@@ -55,7 +55,7 @@ def singular(*args, **kwargs):
 def test_local_non_convergence_falls_back_to_osqp(mesh, clean):
     V, F = mesh
     field = lqh.LocalizedField(V, F)
-    field._backends["local"] = LocalBackend(max_iter=1, pdas_iter=1)
+    field._backends["local"] = LocalBackend(max_iter=1, pdas_iter=1, fs_iter=1)
     res = field.solve([0], [1.0], LAM)
     assert res.status == "solved_fallback" and res.ok
     assert res.solver.startswith("osqp (fallback from local: no convergence")
@@ -134,7 +134,7 @@ def test_osqp_time_limit_reached_is_reported(mesh, monkeypatch):
     V, F = mesh
     field = lqh.LocalizedField(V, F)
     monkeypatch.setattr(lqh.fields, "FALLBACK_TIME_LIMIT", 1e-7)
-    field._backends["local"] = LocalBackend(max_iter=1, pdas_iter=1)
+    field._backends["local"] = LocalBackend(max_iter=1, pdas_iter=1, fs_iter=1)
     res = field.solve([0], [1.0], LAM)
     assert res.status in ("solved_fallback", "inaccurate", "failed")
     assert certified(field, res) == res.ok

@@ -57,6 +57,7 @@ only rim vertices move, costs a few triangular solves and no factorisation.
 from __future__ import annotations
 
 import contextlib
+import time
 
 import numpy as np
 import scipy.linalg as sla
@@ -239,11 +240,18 @@ class LocalBackend:
     should_stop = None          # optional callable: True means stop (raises lqh.errors.Cancelled)
 
     def __init__(self, max_iter=600, pdas_iter=40, flip_c=np.inf, guess_shrink=0.85, margin=3,
-                 max_border=200, warm_iter=5):
+                 max_border=200, warm_iter=5, fs_iter=30000, fs_seconds=60.0):
         self.max_iter = max_iter
         self.pdas_iter = pdas_iter
         self.flip_c = flip_c
         self.guess_shrink = guess_shrink
+        # Feature-sign search lowers the energy at every step and so terminates:
+        # once in it, a run may go past max_iter, up to fs_iter iterations and
+        # fs_seconds of wall time (the whole-mesh fallback's own limit). On
+        # camelhead in the paper discretization a support of 8,511 vertices
+        # grown from a 763-vertex guess needs 947 iterations (8.7 s).
+        self.fs_iter = fs_iter
+        self.fs_seconds = fs_seconds
         self.margin = margin          # rings of Q's pattern around the support in a window
         self.max_border = max_border  # changed vertices a base factor serves before a refactor
         self.warm_iter = warm_iter    # PDAS iterations per continuation step
@@ -512,7 +520,8 @@ class LocalBackend:
         win = None
         res = _RunResult(S, s)
         last_changes = np.inf
-        while it < max_iter:
+        t_start = time.perf_counter()
+        while it < max_iter or (safe and it < self.fs_iter and time.perf_counter() - t_start < self.fs_seconds):
             if self.should_stop is not None and self.should_stop():
                 from ..errors import Cancelled
                 raise Cancelled("the solve was superseded by a newer request")
@@ -712,6 +721,11 @@ class _Base:
     """
 
     max_columns = 800
+    #: New border columns one solve may add before a fresh factor is cheaper: a
+    #: factorisation costs as much as 70-100 single-column triangular solves
+    #: for supports of 60 to 5,000 vertices (measured on icosphere patches: 0.19 ms
+    #: against 1.8 us at 61 vertices, 33 ms against 0.37 ms at 4,921).
+    max_new_columns = 64
 
     def __init__(self, Q, B):
         self.B = B
@@ -719,10 +733,12 @@ class _Base:
         A, _ = _submatrix(Q, B)
         self.lu = splu_spd(A.T)        # Q is exactly symmetric: the transpose is A, already CSC
         self.ncol = 0
-        self.col = {}                              # vertex -> column
-        self.vid = np.zeros(0, dtype=np.int64)
+        self.vid = np.zeros(0, dtype=np.int64)     # column -> vertex
+        self._sorted = (_EMPTY, _EMPTY)            # (vertices sorted, their columns): vertex -> column
         self.is_add = np.zeros(0, dtype=bool)
-        self.M = np.zeros((0, 0))                  # T - K^T Q_BB^-1 K over all columns
+        self.M = np.zeros((0, 0))                  # T - K^T Q_BB^-1 K over all columns (a view of _Mbuf)
+        self._Mbuf = np.zeros((0, 0))
+        self._Ksp = None                           # K as a CSC matrix
         self.Kr = [np.zeros(0, dtype=np.int64)]    # per-batch K entries: B position, column, value
         self.Kc = [np.zeros(0, dtype=np.int64)]
         self.Kv = [np.zeros(0)]
@@ -754,20 +770,24 @@ class _Base:
         self.Kc.append(cols + n0)
         self.Kv.append(vals)
         self._Kall = None
-        Kr, Kc, Kv = self._K_entries()
         n1 = n0 + k
-        # G[:, new] = K^T Z_new for every column, old and new
-        Ksp = sp.csc_matrix((Kv, (Kr, Kc)), shape=(nb, n1))
-        Gnew = np.asarray(Ksp.T @ Znew)
-        M = np.zeros((n1, n1))
-        M[:n0, :n0] = self.M
-        M[:, n0:] = -Gnew
-        M[n0:, :n0] = -Gnew[:n0].T
-        M[n0:, n0:] = 0.5 * (M[n0:, n0:] + M[n0:, n0:].T)
+        # G[:, new] = K^T Z_new for every column, old and new (K kept as CSC, appended to)
+        block = sp.csc_matrix((vals, (rows, cols)), shape=(nb, k))
+        self._Ksp = block if self._Ksp is None else sp.hstack([self._Ksp, block], format="csc")
+        Gnew = np.asarray(self._Ksp.T @ Znew)
+        if n1 > len(self._Mbuf):                   # grown by doubling, up to max_columns
+            size = max(n1, min(max(2 * n1, 128), self.max_columns))
+            buf = np.zeros((size, size))
+            buf[:n0, :n0] = self._Mbuf[:n0, :n0]
+            self._Mbuf = buf
+        M = self._Mbuf
+        M[:n1, n0:n1] = -Gnew
+        M[n0:n1, :n0] = -Gnew[:n0].T
+        M[n0:n1, n0:n1] = 0.5 * (M[n0:n1, n0:n1] + M[n0:n1, n0:n1].T)
         self.vid = np.concatenate([self.vid, verts])
         self.is_add = np.concatenate([self.is_add, np.full(k, add)])
-        for j, vv in enumerate(verts.tolist()):
-            self.col[vv] = n0 + j
+        order = np.argsort(self.vid, kind="stable")
+        self._sorted = (self.vid[order], order)
         if add:
             # T = Q_AA among all added columns
             ad = np.flatnonzero(self.is_add)
@@ -780,15 +800,23 @@ class _Base:
             M[ci, cj] += v[ok]
             old = cj < n0
             M[cj[old], ci[old]] += v[ok][old]
-        self.M = M
+        self.M = M[:n1, :n1]
         self.ncol = n1
 
+    def _column_of(self, verts):
+        """The cached column of each of ``verts`` (-1 when it has none)."""
+        vs, cols = self._sorted
+        if not len(vs):
+            return np.full(len(verts), -1, dtype=np.int64)
+        pos = _positions(vs, verts)
+        return np.where(pos >= 0, cols[pos], -1)
+
     def _columns(self, Q, verts, add):
-        idx = np.fromiter((self.col.get(v, -1) for v in verts.tolist()), dtype=np.int64, count=len(verts))
+        idx = self._column_of(verts)
         miss = idx < 0
         if miss.any():
             self._add_columns(Q, verts[miss], add)
-            idx[miss] = [self.col[v] for v in verts[miss].tolist()]
+            idx[miss] = self._column_of(verts[miss])
         return idx
 
     def solve(self, Q, S, rhs, max_border):
@@ -805,6 +833,9 @@ class _Base:
         D = self.B[~present]
         k = len(A) + len(D)
         if k > max_border or self.ncol + k > self.max_columns:
+            return None
+        new = int(np.count_nonzero(self._column_of(A) < 0) + np.count_nonzero(self._column_of(D) < 0))
+        if new > self.max_new_columns:
             return None
         self.last_bordered = True
         J = np.concatenate([self._columns(Q, A, True), self._columns(Q, D, False)])
