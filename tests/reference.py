@@ -35,16 +35,29 @@ def clarabel_reference(prob, window=None):
     return out.u, res, backend.raw_objective
 
 
-def assert_matches_reference(prob, u, window_rings=None, tol=1e-6):
-    """u is optimal: KKT, same support and objective (1e-6 rel) as Clarabel."""
+def assert_matches_reference(prob, u, window_rings=None, tol=1e-6, reference_cannot_round=False):
+    """u is optimal: KKT, same support and objective (1e-6 rel) as Clarabel.
+
+    ``reference_cannot_round``: for a problem where Clarabel's interior point
+    is known to end too far from the exact zeros for any rounding of it to
+    certify, the support cannot be compared. ``u`` must then still hold the
+    whole-mesh certificate and match Clarabel's raw objective to 1e-6 (the
+    raw iterate meets ``u_C = p``, so its objective is an upper bound of the
+    optimum). The test asserts that the reference really fails, so the full
+    comparison comes back by itself the day it does not.
+    """
     E = prob.E
     window = None
     if window_rings is not None:
         window = dilate(E, np.concatenate([np.flatnonzero(u), prob.C]), window_rings)
     u_ref, res_ref, raw_obj = clarabel_reference(prob, window)
-    assert res_ref <= tol, f"reference not certified: KKT {res_ref:.2e}"
     assert kkt_residual(prob.Q, prob.w, prob.lam, u, prob.free) <= tol
     obj = objective(prob.Q, prob.w, prob.lam, u)
+    if reference_cannot_round:
+        assert res_ref > tol, "the reference certifies now: drop reference_cannot_round"
+        assert obj <= raw_obj * (1 + 1e-12) and abs(obj - raw_obj) <= 1e-6 * abs(raw_obj)
+        return u_ref
+    assert res_ref <= tol, f"reference not certified: KKT {res_ref:.2e}"
     obj_ref = objective(prob.Q, prob.w, prob.lam, u_ref)
     assert abs(obj - obj_ref) <= 1e-6 * abs(obj_ref)
     assert abs(obj - raw_obj) <= 1e-6 * abs(raw_obj)            # Clarabel's own, unpolished

@@ -26,10 +26,16 @@ MESHES = ["hemisphere.obj", "decimated-knight.off", "woody.obj", "spot.obj", "bu
 # help: 2.3e-6 after 0, 1 or 3 steps). The product must then say so.
 FLOATING_POINT_FLOOR = {("camelhead.off", "consistent", 500)}
 
+# Cases where Clarabel cannot name the support. In the paper discretization at
+# the 500 target, camelhead's support is 8,511 of 11,381 vertices; the local
+# solver certifies it (whole-mesh KKT 9.3e-8, 947 iterations), and Clarabel's
+# raw objective agrees to 4e-8, but no rounding of its iterate certifies
+# (KKT 1.8e3 at tol 1e-10, 1.3e3 at 1e-8), nor does whole-mesh OSQP.
+REFERENCE_CANNOT_ROUND = {("camelhead.off", "paper", 500)}
 
-# The meshes above 7k vertices run with LQH_SLOW=1: in the paper discretization
-# camelhead's local solve currently falls back to whole-mesh OSQP, which needs
-# minutes there (issue 3 is open on it).
+
+# The meshes above 7k vertices run with LQH_SLOW=1 (Clarabel needs 15-30 s on
+# each of their larger windows).
 BIG = {"cheburashka.off", "camelhead.off", "armadillo.obj", "face.obj", "horse.ply"}
 
 
@@ -53,7 +59,8 @@ def test_real_mesh_local_and_osqp_match_clarabel(name, disc):
         assert res.status == "solved", res.message
         assert res.kkt_residual <= 1e-6
         prob = local.problem([handle], [1.0], lam)
-        assert_matches_reference(prob, res.u, window_rings=8)
+        assert_matches_reference(prob, res.u, window_rings=8,
+                                 reference_cannot_round=(name, disc, target) in REFERENCE_CANNOT_ROUND)
         sizes.append(len(res.support))
         if mesh.n_vertices > 7000 or (target == 500 and mesh.n_vertices > 4000):
             # Whole-mesh OSQP is a baseline, not a reference: on the larger meshes it
