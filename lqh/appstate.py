@@ -437,7 +437,7 @@ class SolverWorker:
         self.fault = None            # tests inject a callable(request) raising here
         self.cancel_after = float("inf")   # seconds a superseded drag solve may keep running
         self.setting_up = True             # the worker builds the default energy first
-        self._boundary = None              # (moved mask, boundary_indices) of the last reply
+        self._boundary = None              # (support, boundary_indices) of the last reply
         self._current = (None, 0.0)
         self._thread = threading.Thread(target=self._run, name="lqh-solver", daemon=True)
         self._thread.start()
@@ -538,12 +538,15 @@ class SolverWorker:
             res = d.deform(lam=p.lam, mode=p.mode, canonical=req.canonical)
         stats = res.summary()
         stats["solve_seconds"] = time.perf_counter() - t0
-        mag = np.sqrt((res.U ** 2).sum(axis=1))
-        moved = mag > 0
-        if self._boundary is None or not np.array_equal(self._boundary[0], moved):
+        sup = res.support
+        mag = np.zeros(len(res.U))
+        mag[sup] = np.sqrt((res.U[sup] ** 2).sum(axis=1))     # the work follows the support
+        if self._boundary is None or not np.array_equal(self._boundary[0], sup):
             # the curve depends on the support only: a drag that keeps it (radius control, field
             # mode, small steps) reuses it instead of a connected-components pass over the mesh
-            self._boundary = (moved, boundary_indices(self.mesh.F, moved))
+            moved = np.zeros(len(res.U), dtype=bool)
+            moved[sup] = True
+            self._boundary = (sup.copy(), boundary_indices(self.mesh.F, moved))
         b = self._boundary[1]
         return SolveReply(req, V=res.V, U=res.U, stats=stats, ok=res.ok, magnitude=mag,
                           boundary=None if b is None else (res.V[b[0]], b[1]))

@@ -149,6 +149,24 @@ class _Part:
     iterations: int
     solver: str
     message: str = ""
+    rows: np.ndarray = None      # sorted vertices this part moves (None: unknown, read off U)
+
+
+def _rows(parts):
+    """Sorted union of the parts' moved vertices, or None when one of them does not know its own."""
+    rows = [p.rows for p in parts]
+    if any(r is None for r in rows):
+        return None
+    if not rows:
+        return np.zeros(0, dtype=np.int64)
+    return rows[0] if len(rows) == 1 else np.unique(np.concatenate(rows))
+
+
+def _spread(n, rows, phi, vec):
+    """The (n, dim) displacement ``phi[:, None] * vec``, written only on ``rows`` (where phi != 0)."""
+    U = np.zeros((n, len(vec)))
+    U[rows] = phi[rows, None] * vec[None, :]
+    return U
 
 
 class Deformer:
@@ -375,7 +393,9 @@ class Deformer:
         u, kkt = res.u, res.kkt_residual
         if self._canonical and res.ok:
             u, kkt = self._exact_on_support(field.problem(self.handle_vertices(), values, lam, fixed, tol=self.tol), u)
-        return u, _Part(res.status if kkt <= self.tol else "inaccurate", kkt, res.iterations, res.solver, res.message)
+        rows = np.asarray(res.support, dtype=np.int64)
+        return u, _Part(res.status if kkt <= self.tol else "inaccurate", kkt, res.iterations, res.solver, res.message,
+                        rows)
 
     @staticmethod
     def _exact_on_support(prob, u):
@@ -431,22 +451,25 @@ class Deformer:
             parts, solves = [], 0
             for k in range(dim):
                 if not np.any(Dh[:, k]):                # zero boundary values: zero is optimal
-                    parts.append(_Part("solved", 0.0, 0, ""))
+                    parts.append(_Part("solved", 0.0, 0, "", rows=np.zeros(0, dtype=np.int64)))
                     continue
                 u, part = self._scalar(f"coord{k}", Dh[:, k], lam)
-                U[:, k] = u * self.scale
+                U[part.rows, k] = u[part.rows] * self.scale
                 parts.append(part)
                 solves += 1
             return U, parts, solves
         vec, q, size = self._reduction(mode)
         if mode == "grouped" and size == 0.0:
-            return U, [_Part("solved", 0.0, 0, "")], 0
+            return U, [_Part("solved", 0.0, 0, "", rows=np.zeros(0, dtype=np.int64))], 0
         if vec is None:
             return self._solve_group(lam)
         # one scalar field phi with values q; U = phi * vec
         lam_s = lam_scalar if lam_scalar is not None else (lam if mode == "field" else lam * self.scale / size)
         phi, part, solved = self._phi(mode, q, lam_s)
-        U[:] = phi[:, None] * vec[None, :]
+        if not np.any(vec):                              # field mode, not dragged yet: nothing moves
+            part = _Part(part.status, part.kkt, part.iterations, part.solver, part.message,
+                         np.zeros(0, dtype=np.int64))
+        U[part.rows] = phi[part.rows, None] * vec[None, :]
         return U, [part], int(solved)
 
     def _phi(self, mode, q, lam_s):
@@ -557,7 +580,7 @@ class Deformer:
 
             def proxy_solve(sv):
                 phi, part, solved = self._phi("proxy", qn, sv)
-                return phi[:, None] * np.ones((1, self.dim)), [part], int(solved)
+                return _spread(len(self.V), part.rows, phi, np.ones(self.dim)), [part], int(solved)
 
             s0 = lam_for_radius(self.E, H[0], 1.0, max(R - r_h, 0.25 * R))
             (_, sp_, _, _), n_proxy = self._search(proxy_solve, s0, R, r_h, k)
@@ -582,7 +605,7 @@ class Deformer:
 
         def solve(sv):
             phi, part, solved = self._phi("grouped", q, sv)
-            return phi[:, None] * np.ones((1, self.dim)), [part], int(solved)
+            return _spread(len(self.V), part.rows, phi, np.ones(self.dim)), [part], int(solved)
 
         s0 = lam_for_radius(self.E, self.handle_vertices()[0], 1.0, max(R - r_h, 0.25 * R))
         (err, s, _, parts), total = self._search(solve, s0, R, r_h, k)
@@ -597,7 +620,7 @@ class Deformer:
         for _ in range(40):
             U, parts, solves = solve(s)
             total += solves
-            e = self.extent(U)
+            e = self.extent(U, _rows(parts))
             err = abs(e - R) / R
             if best is None or err < best[0]:
                 best = (err, s, U, parts)
@@ -622,11 +645,14 @@ class Deformer:
     # -- the result -----------------------------------------------------
     def _finish(self, t0, mode, lam, U, parts, solves):
         status = max((p.status for p in parts), key=_STATUS_ORDER.index)
-        Vd = self.X + U
+        support = _rows(parts)
+        if support is None:
+            support = np.flatnonzero(np.any(U != 0, axis=1))
+        Vd = self.X.copy()                     # the work follows the support: rows outside it are X's own
+        Vd[support] += U[support]
         if self._in_cols == 3 and self.dim == 2:
             Vd = np.column_stack([Vd, self.V[:, 2]])
             U = np.column_stack([U, np.zeros(len(U))])
-        support = np.flatnonzero(np.any(U != 0, axis=1))
         ext = self.extent(U, support)
         seconds = time.perf_counter() - t0
         msg = "; ".join(p.message for p in parts if p.message)

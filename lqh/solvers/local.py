@@ -147,6 +147,15 @@ def _positions(sorted_set, items):
     return np.where(sorted_set[pos] == items, pos, -1)
 
 
+def _merge(sorted_set, few):
+    """``np.union1d(sorted_set, few)`` for a sorted unique set and a few more items, in O(len(set))."""
+    extra = np.unique(few)
+    extra = extra[_positions(sorted_set, extra) < 0]
+    if not extra.size:
+        return sorted_set
+    return np.insert(sorted_set, np.searchsorted(sorted_set, extra), extra)
+
+
 def _dilate(Q, seeds, rings):
     """``seeds`` grown by ``rings`` rings of ``Q``'s pattern (sorted, unique)."""
     cur = np.unique(seeds)
@@ -279,7 +288,7 @@ class LocalBackend:
 
     def _window(self, S, nzC):
         """The current window if it still holds ``S`` and the non-zero constraints, else a new one."""
-        seeds = np.union1d(S, nzC)
+        seeds = _merge(S, nzC)
         win = self._win
         if win is not None and win.contains(seeds):
             return win
@@ -390,7 +399,7 @@ class LocalBackend:
         u[r.S] = r.x
         self._warm = (r.S, r.s, r.x, p.copy(), lam)
         return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact, kkt=r.kkt,
-                       objective=r.energy, support=np.union1d(r.S, nzC))
+                       objective=r.energy, support=_merge(r.S, nzC))
 
     def _continue(self, prob, warm, nzC):
         """Warm solve: follow the straight path from the previous optimum to the new (p, lam).
@@ -465,7 +474,7 @@ class LocalBackend:
         Returns (times in (0, 1], sorted; vertices; new signs, 0 for leaving;
         refactorisations), with time measured along the remaining path.
         """
-        win = self._window(np.union1d(S, nzC), nzC)
+        win = self._window(S, nzC)
         C = prob.C
         m = len(win.W)
         cpos = _positions(win.W, C)
@@ -811,11 +820,12 @@ class _Base:
         pos = _positions(vs, verts)
         return np.where(pos >= 0, cols[pos], -1)
 
-    def _columns(self, Q, verts, add):
-        idx = self._column_of(verts)
+    def _columns(self, Q, verts, add, idx):
+        """The columns of ``verts`` given their cached ones ``idx`` (-1: none yet, solved now)."""
         miss = idx < 0
         if miss.any():
             self._add_columns(Q, verts[miss], add)
+            idx = idx.copy()
             idx[miss] = self._column_of(verts[miss])
         return idx
 
@@ -834,11 +844,11 @@ class _Base:
         k = len(A) + len(D)
         if k > max_border or self.ncol + k > self.max_columns:
             return None
-        new = int(np.count_nonzero(self._column_of(A) < 0) + np.count_nonzero(self._column_of(D) < 0))
-        if new > self.max_new_columns:
+        colA, colD = self._column_of(A), self._column_of(D)
+        if np.count_nonzero(colA < 0) + np.count_nonzero(colD < 0) > self.max_new_columns:
             return None
         self.last_bordered = True
-        J = np.concatenate([self._columns(Q, A, True), self._columns(Q, D, False)])
+        J = np.concatenate([self._columns(Q, A, True, colA), self._columns(Q, D, False, colD)])
         jkey = J.tobytes()
         if jkey != self._jkey:
             self._hlu = sla.lu_factor(self.M[np.ix_(J, J)], check_finite=False)
