@@ -23,8 +23,12 @@ Method: a working set ``S`` with every other free vertex at exactly zero.
 
 1. On ``S`` the objective is smooth and strictly convex (each ``||U_i||`` is
    differentiable away from 0), so a damped Newton method with an Armijo
-   line search minimises it; the Hessian ``2 Q_SS (x) I + diag(lw_i / ||U_i||
-   (I - n_i n_i^T))`` is factored with sparse LU.
+   line search minimises it. The Newton systems, with the Hessian
+   ``2 Q_SS (x) I + diag(lw_i / ||U_i|| (I - n_i n_i^T))``, are solved by
+   conjugate gradients preconditioned with ``(2 Q_SS + diag(lw_i / ||U_i||))
+   (x) I``: one scalar sparse LU serves all coordinates and all Newton steps
+   on the same working set. While vertices may still enter, the working set
+   is minimised only loosely.
 2. A vertex of ``S`` leaves when setting it to zero is its block-coordinate
    optimum (``||h_i|| <= lw_i``, with ``h_i`` the gradient from the others):
    a descent step, taken one vertex at a time.
@@ -105,6 +109,14 @@ class GroupSolver:
         self.should_stop = None      # optional callable: True means stop (raises lqh.errors.Cancelled)
         self._warm = None            # (key, S, X)
         self._factor = None          # (working set bytes, LU of a Newton matrix on it)
+        # Newton steps by CG preconditioned with a scalar (Kronecker) factor, kept while
+        # the working set stays (see _newton_step_scalar); False: block LU / its reuse
+        self.scalar_precond = True
+        self._scalar_factor = None   # (working set, LU of 2 Q_SS + diag(lw / ||x||))
+        self.precond_maxiter = 300
+        # while vertices may still enter, minimise on the working set only to this relative
+        # gradient; then to tol (saves 3-5 of 13-18 Newton steps per rotation drag step)
+        self.loose_tol = 1e-2
 
     # -- neighbourhoods -------------------------------------------------
     def _neighbours(self, idx):
@@ -134,6 +146,7 @@ class GroupSolver:
             # factorisation: report it as a status, never a traceback or a half-updated field
             self._warm = None
             self._factor = None
+            self._scalar_factor = None
             C = np.asarray(C, dtype=np.int64)
             P = np.asarray(P, dtype=np.float64)
             U = np.zeros((self.Q.shape[0], P.shape[1]))
@@ -161,12 +174,15 @@ class GroupSolver:
         iters = facts = 0
         outer = 0
         message = ""
+        loose = self.loose_tol > tol
         while True:
             outer += 1
             if X is None:                       # cold: unregularised values on the guess
                 X = self._unregularised(S, C, P)
                 facts += 1
-            X, S, it, fa = self._minimise_on(S, X, C, P, lam, tol)
+            # Minimise loosely while vertices may still enter (their test needs no exact
+            # optimum on S), then to tol, then test again
+            X, S, it, fa = self._minimise_on(S, X, C, P, lam, self.loose_tol if loose else tol)
             iters += it
             facts += fa
             # zero-set check on the neighbourhood of S and C
@@ -178,8 +194,14 @@ class GroupSolver:
             lwN = lam * self.w[N]
             gn = _row_norms(G)
             enter = ~inS & (gn > lwN * (1.0 + 0.1 * tol))
-            if not enter.any() or iters >= self.max_newton:
+            if iters >= self.max_newton:
                 break
+            if not enter.any():
+                if loose:
+                    loose = False
+                    continue
+                break
+            loose = self.loose_tol > tol
             new = N[enter]
             step = -((gn[enter] - lwN[enter]) / (2.0 * self._diag[new]) / gn[enter])[:, None] * G[enter]
             order = np.argsort(np.concatenate([S, new]))
@@ -262,7 +284,10 @@ class GroupSolver:
             c = (np.arange(k)[:, None, None] * D + np.arange(D)[None, None, :]).repeat(D, axis=1)
             H = sp.kron(2.0 * QSS, sp.identity(D), format="csr") + sp.csr_matrix(
                 (blocks.ravel(), (r.ravel(), c.ravel())), shape=(k * D, k * D))
-            step, fresh = self._newton_step(S, H, grad.ravel(), reuse)
+            if self.scalar_precond and reuse:
+                step, fresh = self._newton_step_scalar(S, QSS, lw / nx, H, grad.ravel(), D)
+            else:
+                step, fresh = self._newton_step(S, H, grad.ravel(), reuse)
             step = step.reshape(k, D)
             facts += fresh
             iters += 1
@@ -314,6 +339,33 @@ class GroupSolver:
         lu = splu_spd(H)
         self._factor = (S.copy(), lu) if reuse else None
         return lu.solve(-g), 1
+
+
+    def _newton_step_scalar(self, S, QSS, c, H, g, D):
+        """CG on ``H d = -g`` preconditioned by ``(2 Q_SS + diag(c)) (x) I``: one scalar LU, D right-hand sides.
+
+        ``H = 2 Q_SS (x) I + blockdiag(c_i (I - n_i n_i^T))`` with ``c_i = lw_i / ||x_i||``; the
+        preconditioner drops the ``- c_i n_i n_i^T`` part, so it is a Kronecker product whose
+        one |S|-sized factorisation serves all D coordinates (the block LU it replaces is
+        3|S| unknowns with 9x the entries: 60 ms against 4.4 ms on a 1,100-vertex horse support).
+        When CG does not converge, a fresh block LU is made. Returns ``(d, factorised)``.
+        """
+        import scipy.sparse.linalg as sla
+        k = QSS.shape[0]
+        cached = self._scalar_factor
+        if cached is not None and np.array_equal(cached[0], S):
+            lu, fresh = cached[1], 0
+        else:
+            lu, fresh = splu_spd(2.0 * QSS + sp.diags(c)), 1
+            self._scalar_factor = (S.copy(), lu)
+
+        def apply(v):
+            return lu.solve(np.ascontiguousarray(v.reshape(k, D))).ravel()
+        M = sla.LinearOperator(H.shape, matvec=apply, dtype=np.float64)
+        d, info = sla.cg(H, -g, x0=apply(-g), rtol=1e-11, atol=0.0, maxiter=self.precond_maxiter, M=M)
+        if info == 0:
+            return d, fresh
+        return splu_spd(H).solve(-g), fresh + 1
 
     @staticmethod
     def _f(QSS, B, X, lw):
