@@ -575,7 +575,9 @@ class App:
         if self.worker.setting_up:
             psim.TextUnformatted("setting up the operators ...")
         elif self.solving:
-            psim.TextUnformatted("solving ...")
+            busy = self.worker.busy_seconds()
+            # a large region can take seconds: show that the solve is alive
+            psim.TextUnformatted(f"solving ... {busy:.1f} s" if busy >= 0.5 else "solving ...")
         elif self.stats:
             st = self.stats
             kkt = st.get("kkt_residual")

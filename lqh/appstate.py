@@ -491,6 +491,13 @@ class SolverWorker:
             with self._lock:
                 self._busy = False
 
+    def busy_seconds(self):
+        """How long the running solve has been going (0 when idle)."""
+        with self._lock:
+            if not self._busy:
+                return 0.0
+            return time.monotonic() - self._current[1]
+
     def _superseded(self):
         """Stop the running solve when a newer request waits and this one is a canonical
         re-solve (after a drag, a slider or an undo: the newer edit makes it stale) or has

@@ -18,6 +18,7 @@ from lqh import cli
 from lqh.energy import kkt_residual
 from lqh.errors import SolverError
 from lqh.solvers.base import Outcome
+from lqh.solvers import group as group_module
 from lqh.solvers.group import GroupSolver
 from lqh.solvers.local import LocalBackend
 from lqh.solvers.osqp_backend import OSQPBackend
@@ -175,7 +176,8 @@ def test_group_solver_singular_newton_system_is_failed(mesh, monkeypatch):
     good = rotated(d)
     assert good.status == "solved" and "group" in good.solver
     d2 = lqh.Deformer(V, F).set_handles([ring(F, 0)])
-    monkeypatch.setattr(GroupSolver, "_newton_step", lambda self, *a, **k: singular())
+    # every sparse factorisation the group solver makes (Newton systems and their preconditioner)
+    monkeypatch.setattr(group_module, "splu_spd", lambda *a, **k: singular())
     res = rotated(d2)
     assert res.status == "failed" and not res.ok
     assert "group solver raised RuntimeError: Factor is exactly singular" in res.message
@@ -245,7 +247,8 @@ def test_cli_field_failed_writes_nothing_and_keeps_the_old_file(sphere_file, tmp
 
 
 def test_cli_deform_failed_writes_nothing(sphere_file, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(GroupSolver, "_newton_step", lambda self, *a, **k: singular())
+    # every sparse factorisation the group solver makes (Newton systems and their preconditioner)
+    monkeypatch.setattr(group_module, "splu_spd", lambda *a, **k: singular())
     out = tmp_path / "d.obj"
     code = cli.main(["deform", str(sphere_file), "--handle", "0", "1", "2", "--offset", "0", "0.05", "0.1",
                      "--rotate", "0", "0", "1", "30", "--lam", "3e3", "-o", str(out)])
