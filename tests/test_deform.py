@@ -275,3 +275,39 @@ def test_canonical_results_do_not_depend_on_history(sphere, mode, rotate):
                                                             canonical=True)
     assert ra.ok and rb.ok and ra.lam == rb.lam
     assert np.array_equal(ra.V, rb.V)
+
+
+def test_group_block_step_fixes_a_small_row_far_from_stationary():
+    """A rim row with a tiny norm, pointing the right way but of the wrong size, is a
+    state where damped Newton stalls (a blob rotation drag stopped at KKT 7e-2 so): the
+    block-coordinate pass must move it to its exact block optimum and lower the energy."""
+    from lqh.solvers.group import GroupSolver, group_objective
+    V, F = lqh.icosphere(3)
+    d = Deformer(V, F)
+    d.set_handles([ring(F, 0)])
+    lam = 3e3
+    res = d.deform(offsets=[[0, 0.05, 0.1]], rotations=[rotation_matrix([0, 0, 1], 0.5)], lam=lam)
+    assert res.ok
+    E, C = d.E, ring(F, 0)
+    U = res.U / d.scale
+    S = np.setdiff1d(res.support, C)
+    QSS = E.Q[S][:, S].tocsr()
+    B = E.Q[S][:, C] @ U[C]
+    lw, dq = lam * E.w[S], E.Q.diagonal()[S]
+    X = U[S].copy()
+    xn = np.linalg.norm(X, axis=1)
+    i = int(np.argmin(xn / (lw / (2 * dq))))             # the smallest row relative to lw / (2 Q_ii)
+    X[i] *= 0.05 * lw[i] / (2 * dq[i]) / xn[i]           # small, same direction, far from stationary
+    h = 2.0 * (QSS @ X + B)[i] - 2.0 * dq[i] * X[i]
+    assert np.linalg.norm(h) > lw[i]                     # its block optimum is not zero
+    optimum = -((np.linalg.norm(h) - lw[i]) / (2.0 * dq[i]) / np.linalg.norm(h)) * h
+    assert np.linalg.norm(X[i] - optimum) > 0.5 * np.linalg.norm(optimum)
+    X2, keep = GroupSolver._drop(QSS, B, X, lw, dq)
+    np.testing.assert_allclose(X2[i], optimum, rtol=1e-12, atol=0)
+    assert keep[i]
+
+    def energy(Xs):
+        W = U.copy()
+        W[S] = Xs
+        return group_objective(E.Q, E.w, lam, W)
+    assert energy(X2) < energy(X)

@@ -52,6 +52,9 @@ from .base import splu_spd
 
 __all__ = ["GroupOutcome", "GroupSolver", "group_kkt_residual", "group_objective"]
 
+#: A small row (see GroupSolver._drop) this far from stationary, relative to lam w_i, gets a block step.
+SMALL_ROW_VIOLATION = 1e-2
+
 
 @dataclass
 class GroupOutcome:
@@ -404,10 +407,13 @@ class GroupSolver:
 
         * ``||h_i|| <= lw_i`` (``h_i`` the gradient from the other vertices):
           0 is the vertex's block optimum, so it leaves the working set.
-        * A small value pointing the wrong way (``||x_i|| < lw_i / (2 Q_ii)``,
-          where the norm's curvature ``lw_i / ||x_i||`` swamps the quadratic's,
-          and ``x_i`` more than ~18 degrees off ``-h_i``): Newton can neither
-          turn it nor pass it through 0, so it jumps to its block optimum
+        * A small value (``||x_i|| < lw_i / (2 Q_ii)``, where the norm's
+          curvature ``lw_i / ||x_i||`` swamps the quadratic's) pointing the
+          wrong way (more than ~18 degrees off ``-h_i``) or far from
+          stationary (relative gradient above :data:`SMALL_ROW_VIOLATION`):
+          Newton can neither turn it nor pass it through 0, nor scale it
+          (found on a blob rotation, where a damped Newton stalled at KKT
+          7e-2 with such rows), so it jumps to its block optimum
           ``-(||h_i|| - lw_i) / (2 Q_ii) h_i / ||h_i||``.
 
         Every step is an exact minimisation over one vertex, so the objective
@@ -416,7 +422,9 @@ class GroupSolver:
         H = 2.0 * (QSS @ X + B) - 2.0 * dq[:, None] * X     # gradient from the other vertices
         hn, xn = _row_norms(H), _row_norms(X)
         cos = -np.einsum("ij,ij->i", H, X) / np.maximum(hn * xn, 1e-300)
-        cand = np.flatnonzero((hn <= lw) | ((xn < lw / (2.0 * dq)) & (cos < 0.95)))
+        rowg = _row_norms(H + (2.0 * dq + lw / np.maximum(xn, 1e-300))[:, None] * X) / lw
+        small = xn < lw / (2.0 * dq)
+        cand = np.flatnonzero((hn <= lw) | (small & ((cos < 0.95) | (rowg > SMALL_ROW_VIOLATION))))
         keep = np.ones(len(X), dtype=bool)
         if cand.size == 0:
             return X, keep
@@ -431,7 +439,9 @@ class GroupSolver:
                 new = np.zeros_like(x)
             else:
                 xn_i = np.sqrt(x @ x)
-                if xn_i >= lw[i] / (2.0 * dq[i]) or -(hi @ x) >= 0.95 * h * xn_i:
+                gi = hi + (2.0 * dq[i] + lw[i] / max(xn_i, 1e-300)) * x
+                if xn_i >= lw[i] / (2.0 * dq[i]) or (-(hi @ x) >= 0.95 * h * xn_i
+                                                     and np.sqrt(gi @ gi) <= SMALL_ROW_VIOLATION * lw[i]):
                     continue                    # an earlier step fixed it
                 new = -((h - lw[i]) / (2.0 * dq[i]) / h) * hi
             delta = new - x
