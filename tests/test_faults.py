@@ -22,7 +22,6 @@ from lqh.solvers import group as group_module
 from lqh.solvers.group import GroupSolver
 from lqh.solvers.local import LocalBackend
 from lqh.solvers.osqp_backend import OSQPBackend
-from reference import assert_matches_reference
 
 LAM = 3e4
 
