@@ -604,7 +604,6 @@ def _outward(V, F, loop):
     a vertex averages those of its two boundary edges.
     """
     n = len(V)
-    k = len(loop)
     a, b = loop, np.roll(loop, -1)
     # the face holding each boundary half-edge a -> b, and its third vertex
     he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
