@@ -95,6 +95,16 @@ def group_objective(Q, w, lam, U):
     return float(np.einsum("ij,ij->", U, Q @ U) + lam * np.dot(w, _row_norms(U)))
 
 
+def _hessian(QSS, c, Nrm):
+    """``2 Q_SS (x) I + blockdiag(c_i (I - n_i n_i^T))`` as CSR, vertex-major ordering."""
+    k, D = Nrm.shape
+    blocks = c[:, None, None] * (np.eye(D)[None] - Nrm[:, :, None] * Nrm[:, None, :])
+    r = (np.arange(k)[:, None, None] * D + np.arange(D)[None, :, None]).repeat(D, axis=2)
+    cc = (np.arange(k)[:, None, None] * D + np.arange(D)[None, None, :]).repeat(D, axis=1)
+    return sp.kron(2.0 * QSS, sp.identity(D), format="csr") + sp.csr_matrix(
+        (blocks.ravel(), (r.ravel(), cc.ravel())), shape=(k * D, k * D))
+
+
 class GroupSolver:
     """Exact solver of the group problem on one energy; warm-started per instance.
 
@@ -120,6 +130,8 @@ class GroupSolver:
         # while vertices may still enter, minimise on the working set only to this relative
         # gradient; then to tol (saves 3-5 of 13-18 Newton steps per rotation drag step)
         self.loose_tol = 1e-2
+        self.forcing = 1e-3
+        self.stale_maxiter = 40      # CG steps with the previous working set's factor before a fresh one
 
     # -- neighbourhoods -------------------------------------------------
     def _neighbours(self, idx):
@@ -277,20 +289,18 @@ class GroupSolver:
             nx = _row_norms(X)
             QX = QSS @ X + B
             grad = 2.0 * QX + (lw / nx)[:, None] * X
-            if (_row_norms(grad) / lw).max() <= 0.5 * tol or iters >= self.max_newton:
+            grel = float((_row_norms(grad) / lw).max())
+            if grel <= 0.5 * tol or iters >= self.max_newton:
                 break
-            # Hessian: 2 Q_SS (x) I + blockdiag(lw/|x| (I - n n^T)), vertex-major ordering
             Nrm = X / nx[:, None]
             k = len(S)
-            blocks = (lw / nx)[:, None, None] * (np.eye(D)[None] - Nrm[:, :, None] * Nrm[:, None, :])
-            r = (np.arange(k)[:, None, None] * D + np.arange(D)[None, :, None]).repeat(D, axis=2)
-            c = (np.arange(k)[:, None, None] * D + np.arange(D)[None, None, :]).repeat(D, axis=1)
-            H = sp.kron(2.0 * QSS, sp.identity(D), format="csr") + sp.csr_matrix(
-                (blocks.ravel(), (r.ravel(), c.ravel())), shape=(k * D, k * D))
             if self.scalar_precond and reuse:
-                step, fresh = self._newton_step_scalar(S, QSS, lw / nx, H, grad.ravel(), D)
+                # inexact Newton: far from the optimum a rough direction does (forcing term
+                # 1e-3 x the relative gradient, between 1e-11 and 1e-2); near it, full accuracy
+                rtol = min(max(self.forcing * grel, 1e-11), 1e-2)
+                step, fresh = self._newton_step_scalar(S, QSS, lw / nx, Nrm, grad.ravel(), rtol)
             else:
-                step, fresh = self._newton_step(S, H, grad.ravel(), reuse)
+                step, fresh = self._newton_step(S, _hessian(QSS, lw / nx, Nrm), grad.ravel(), reuse)
             step = step.reshape(k, D)
             facts += fresh
             iters += 1
@@ -344,31 +354,62 @@ class GroupSolver:
         return lu.solve(-g), 1
 
 
-    def _newton_step_scalar(self, S, QSS, c, H, g, D):
+    def _newton_step_scalar(self, S, QSS, c, Nrm, g, rtol=1e-11):
         """CG on ``H d = -g`` preconditioned by ``(2 Q_SS + diag(c)) (x) I``: one scalar LU, D right-hand sides.
 
-        ``H = 2 Q_SS (x) I + blockdiag(c_i (I - n_i n_i^T))`` with ``c_i = lw_i / ||x_i||``; the
-        preconditioner drops the ``- c_i n_i n_i^T`` part, so it is a Kronecker product whose
-        one |S|-sized factorisation serves all D coordinates (the block LU it replaces is
-        3|S| unknowns with 9x the entries: 60 ms against 4.4 ms on a 1,100-vertex horse support).
-        When CG does not converge, a fresh block LU is made. Returns ``(d, factorised)``.
+        ``H = 2 Q_SS (x) I + blockdiag(c_i (I - n_i n_i^T))`` with ``c_i = lw_i / ||x_i||``,
+        applied without being formed. The preconditioner drops the ``- c_i n_i n_i^T`` part,
+        so it is a Kronecker product whose one |S|-sized factorisation serves all D
+        coordinates (the block LU it replaces is 3|S| unknowns with 9x the entries: 60 ms
+        against 4.4 ms on a 1,100-vertex horse support). After the working set changed, the
+        last factor restricted to the shared vertices (a diagonal for the new ones) is tried
+        first. When CG does not converge, a fresh factor, then a block LU. Returns ``(d, factorisations)``.
         """
         import scipy.sparse.linalg as sla
-        k = QSS.shape[0]
+        k, D = Nrm.shape
+        shape = (k * D, k * D)
+
+        def hess(v):
+            V = v.reshape(k, D)
+            out = 2.0 * (QSS @ V) + c[:, None] * (V - Nrm * np.einsum("ij,ij->i", Nrm, V)[:, None])
+            return out.ravel()
+        H = sla.LinearOperator(shape, matvec=hess, dtype=np.float64)
+        fresh = 0
         cached = self._scalar_factor
-        if cached is not None and np.array_equal(cached[0], S):
-            lu, fresh = cached[1], 0
-        else:
-            lu, fresh = splu_spd(2.0 * QSS + sp.diags(c)), 1
+        d = None
+        if cached is not None and not np.array_equal(cached[0], S):
+            S0, lu = cached
+            pos = np.searchsorted(S0, S)
+            pos[pos >= len(S0)] = 0
+            shared = S0[pos] == S
+            dinv = 1.0 / (2.0 * QSS.diagonal() + c)
+            ps, hs = pos[shared], np.flatnonzero(shared)
+
+            def stale(v):
+                V = v.reshape(k, D)
+                Z = np.zeros((len(S0), D))
+                Z[ps] = V[hs]
+                out = V * dinv[:, None]
+                out[hs] = lu.solve(Z)[ps]
+                return out.ravel()
+            M = sla.LinearOperator(shape, matvec=stale, dtype=np.float64)
+            d, info = sla.cg(H, -g, x0=stale(-g), rtol=rtol, atol=0.0, maxiter=self.stale_maxiter, M=M)
+            if info == 0:
+                return d, 0
+        if cached is None or not np.array_equal(cached[0], S) or d is not None:
+            lu = splu_spd(2.0 * QSS + sp.diags(c))
+            fresh = 1
             self._scalar_factor = (S.copy(), lu)
+        lu = self._scalar_factor[1]
 
         def apply(v):
             return lu.solve(np.ascontiguousarray(v.reshape(k, D))).ravel()
-        M = sla.LinearOperator(H.shape, matvec=apply, dtype=np.float64)
-        d, info = sla.cg(H, -g, x0=apply(-g), rtol=1e-11, atol=0.0, maxiter=self.precond_maxiter, M=M)
+        M = sla.LinearOperator(shape, matvec=apply, dtype=np.float64)
+        d, info = sla.cg(H, -g, x0=apply(-g) if d is None else d, rtol=rtol, atol=0.0,
+                         maxiter=self.precond_maxiter, M=M)
         if info == 0:
             return d, fresh
-        return splu_spd(H).solve(-g), fresh + 1
+        return splu_spd(_hessian(QSS, c, Nrm)).solve(-g), fresh + 1
 
     @staticmethod
     def _f(QSS, B, X, lw):
