@@ -131,7 +131,6 @@ class GroupSolver:
         # gradient; then to tol (saves 3-5 of 13-18 Newton steps per rotation drag step)
         self.loose_tol = 1e-2
         self.forcing = 1e-3
-        self.stale_maxiter = 40      # CG steps with the previous working set's factor before a fresh one
 
     # -- neighbourhoods -------------------------------------------------
     def _neighbours(self, idx):
@@ -361,9 +360,8 @@ class GroupSolver:
         applied without being formed. The preconditioner drops the ``- c_i n_i n_i^T`` part,
         so it is a Kronecker product whose one |S|-sized factorisation serves all D
         coordinates (the block LU it replaces is 3|S| unknowns with 9x the entries: 60 ms
-        against 4.4 ms on a 1,100-vertex horse support). After the working set changed, the
-        last factor restricted to the shared vertices (a diagonal for the new ones) is tried
-        first. When CG does not converge, a fresh factor, then a block LU. Returns ``(d, factorisations)``.
+        against 4.4 ms on a 1,100-vertex horse support); it is kept while the working set
+        stays. When CG does not converge, a block LU. Returns ``(d, factorisations)``.
         """
         import scipy.sparse.linalg as sla
         k, D = Nrm.shape
@@ -376,37 +374,18 @@ class GroupSolver:
         H = sla.LinearOperator(shape, matvec=hess, dtype=np.float64)
         fresh = 0
         cached = self._scalar_factor
-        d = None
-        if cached is not None and not np.array_equal(cached[0], S):
-            S0, lu = cached
-            pos = np.searchsorted(S0, S)
-            pos[pos >= len(S0)] = 0
-            shared = S0[pos] == S
-            dinv = 1.0 / (2.0 * QSS.diagonal() + c)
-            ps, hs = pos[shared], np.flatnonzero(shared)
-
-            def stale(v):
-                V = v.reshape(k, D)
-                Z = np.zeros((len(S0), D))
-                Z[ps] = V[hs]
-                out = V * dinv[:, None]
-                out[hs] = lu.solve(Z)[ps]
-                return out.ravel()
-            M = sla.LinearOperator(shape, matvec=stale, dtype=np.float64)
-            d, info = sla.cg(H, -g, x0=stale(-g), rtol=rtol, atol=0.0, maxiter=self.stale_maxiter, M=M)
-            if info == 0:
-                return d, 0
-        if cached is None or not np.array_equal(cached[0], S) or d is not None:
-            lu = splu_spd(2.0 * QSS + sp.diags(c))
+        if cached is None or not np.array_equal(cached[0], S):
+            # a fresh factor: the last one restricted to the shared vertices (a diagonal for
+            # the new ones) cost more CG steps than the factorisation saves (horse rotation
+            # drag: 2,824 CG steps and 13 factors against 1,866 and 53; 181 ms against 136 ms)
+            self._scalar_factor = (S.copy(), splu_spd(2.0 * QSS + sp.diags(c)))
             fresh = 1
-            self._scalar_factor = (S.copy(), lu)
         lu = self._scalar_factor[1]
 
         def apply(v):
             return lu.solve(np.ascontiguousarray(v.reshape(k, D))).ravel()
         M = sla.LinearOperator(shape, matvec=apply, dtype=np.float64)
-        d, info = sla.cg(H, -g, x0=apply(-g) if d is None else d, rtol=rtol, atol=0.0,
-                         maxiter=self.precond_maxiter, M=M)
+        d, info = sla.cg(H, -g, x0=apply(-g), rtol=rtol, atol=0.0, maxiter=self.precond_maxiter, M=M)
         if info == 0:
             return d, fresh
         return splu_spd(_hessian(QSS, c, Nrm)).solve(-g), fresh + 1
