@@ -37,7 +37,11 @@ is piecewise linear: events (a vertex leaving or entering) are predicted
 from one solve and applied in adaptive batches, each corrected by PDAS
 (:meth:`LocalBackend._continue`).
 
-PDAS converges fast from a good guess but can cycle. A repeated active set,
+PDAS converges fast from a good guess. Far from it, the rim of a biharmonic
+support churns: its outer band has the opposite sign and values ~1e-3 of the
+core's, and a support one ring short gets most of its signs wrong. After a
+few iterations each PDAS step therefore applies only the larger half of its
+changes. PDAS can also cycle. A repeated active set,
 or an iteration budget spent, switches to feature-sign search (Lee et al.
 2007): exact line search from the current sign-consistent point towards the
 new solution. It lowers the energy strictly at every step and so
@@ -261,6 +265,13 @@ class LocalBackend:
         # grown from a 763-vertex guess needs 947 iterations (8.7 s).
         self.fs_iter = fs_iter
         self.fs_seconds = fs_seconds
+        # After partial_after PDAS iterations without convergence, each iteration applies only
+        # the larger `partial` share of its changes (entering by violation, leaving by |x| Q_ii /
+        # lam w_i). Cold solves, 1k-16k supports: 640k icosphere 66 -> 46 ms, a 4.4k support
+        # 1.4 -> 0.75 s, horse 6.5k 3.4 -> 1.6 s, 10.8k 12.3 -> 6.2 s; ~1k supports that converge
+        # in a few iterations are unchanged (horse 14k: 13.4 -> 14.2 s).
+        self.partial = 0.5
+        self.partial_after = 4
         self.margin = margin          # rings of Q's pattern around the support in a window
         self.max_border = max_border  # changed vertices a base factor serves before a refactor
         self.warm_iter = warm_iter    # PDAS iterations per continuation step
@@ -623,6 +634,17 @@ class LocalBackend:
                     diag = win.Q.diagonal()[Sl]
                     flip = wrong & (np.abs(x) > self.flip_c * lw[Sl] / diag)
                     keep |= flip
+                if self.partial and it > self.partial_after and (wrong.sum() + entering.size) > 8:
+                    # a long PDAS run (the rim of a biharmonic support is hypersensitive, and
+                    # all-at-once updates churn it): apply only the larger changes
+                    nch = int(wrong.sum()) + entering.size
+                    m_ch = max(8, int(self.partial * nch))
+                    diag = win.Q.diagonal()[Sl]
+                    sw = np.where(wrong, np.abs(x) * diag / lw[Sl], -1.0)
+                    se = viol[entering]
+                    cut = np.sort(np.concatenate([sw[wrong], se]))[::-1][m_ch - 1]
+                    keep = ~wrong | (sw < cut)
+                    entering = entering[se >= cut]
                 S_new = np.concatenate([S[keep], win.W[entering]])
                 s_new = np.concatenate([np.where(flip, -s, s)[keep], -np.sign(g[entering])])
                 order = np.argsort(S_new)
