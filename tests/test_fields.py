@@ -210,6 +210,8 @@ def test_warm_path_following_matches_reference():
     continuation steps; every result must be the certified optimum (Clarabel, whole-mesh KKT)."""
     V, F = lqh.icosphere(4)
     field = lqh.LocalizedField(V, F, solver="local")
+    # moves this large start cold by default (faster); follow the path anyway, to test it
+    field.backend("local").warm_limit = 1.0
     C, fixed = [0, 40], [7]
     steps = []
     for p, lam in [(1.0, 6e4), (1.25, 6e4), (1.25, 8.4e4), (0.8, 8.4e4), (0.8, 5e4), (-0.6, 5e4)]:
@@ -223,6 +225,18 @@ def test_warm_path_following_matches_reference():
         assert abs(res.objective - objective(prob.Q, prob.w, lam, u_ref)) <= 1e-6 * abs(res.objective)
         np.testing.assert_array_equal(res.support, np.flatnonzero(res.u))
     assert max(steps) > 1                       # the continuation really ran in several steps
+
+
+def test_small_moves_follow_the_path_and_large_ones_start_cold():
+    V, F = lqh.icosphere(4)
+    field = lqh.LocalizedField(V, F, solver="local")
+    backend = field.backend("local")
+    field.solve([0], [1.0], 6e4)
+    for p, lam, warm in [(1.05, 6e4, True), (1.05, 6.6e4, True), (1.05, 1e5, False), (1.6, 1e5, False)]:
+        res = field.solve([0], [p], lam)
+        assert res.status == "solved"
+        assert (backend.path_steps > 0) == warm, (p, lam, backend.path_steps)
+        assert_matches_reference(field.problem([0], [p], lam), res.u)
 
 
 def test_warm_state_is_per_field_on_a_shared_energy():

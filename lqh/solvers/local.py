@@ -276,6 +276,11 @@ class LocalBackend:
         self.max_border = max_border  # changed vertices a base factor serves before a refactor
         self.warm_iter = warm_iter    # PDAS iterations per continuation step
         self.path_iter = 150          # iterations a warm solve spends on the path before the full method
+        # Largest relative change of (p, lam) a warm solve follows the path for; beyond it a
+        # cold solve is faster (10k icosphere, 1k support: lam x1.1 warm 8 ms against cold 27,
+        # x1.2 38 against 38, x1.5 111 against 25; a 5.5k support: x1.05 0.86 s against 1.5 s,
+        # x1.2 2.9 s against 0.9 s). It was 100% in lam and 50% in p.
+        self.warm_limit = 0.15
         self._batch = 32              # events per continuation step (adapted, kept across solves)
         self.path_steps = 0           # continuation steps of the last warm solve (0 when cold)
         self._Q = None
@@ -393,10 +398,10 @@ class LocalBackend:
         if warm is not None:
             p0, lam0 = warm[3], warm[4]
             scale = max(float(np.abs(p0).max(initial=0.0)), float(np.abs(p).max(initial=0.0)), 1e-300)
-            if (np.any(np.sign(p0) * np.sign(p) < 0) or float(np.abs(p - p0).max(initial=0.0)) > 0.5 * scale
-                    or abs(lam - lam0) > min(lam, lam0)):
-                # a handle changed sign, or a large jump: the path would be long and
-                # the old support is a poor start (the scaling-law guess is better)
+            change = float(np.abs(p - p0).max(initial=0.0)) / scale + abs(lam - lam0) / min(lam, lam0)
+            if np.any(np.sign(p0) * np.sign(p) < 0) or change > self.warm_limit:
+                # a handle changed sign, or a large jump: the path would be long, and the
+                # scaling-law guess is the better start
                 warm = None
         if warm is None:
             S, s = self._guess(prob)
