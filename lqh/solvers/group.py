@@ -130,6 +130,7 @@ class GroupSolver:
         # while vertices may still enter, minimise on the working set only to this relative
         # gradient; then to tol (saves 3-5 of 13-18 Newton steps per rotation drag step)
         self.loose_tol = 1e-2
+        # inexact Newton: CG to this times the relative gradient (clipped to [1e-11, 1e-2])
         self.forcing = 1e-3
 
     # -- neighbourhoods -------------------------------------------------
@@ -351,7 +352,6 @@ class GroupSolver:
         lu = splu_spd(H)
         self._factor = (S.copy(), lu) if reuse else None
         return lu.solve(-g), 1
-
 
     def _newton_step_scalar(self, S, QSS, c, Nrm, g, rtol=1e-11):
         """CG on ``H d = -g`` preconditioned by ``(2 Q_SS + diag(c)) (x) I``: one scalar LU, D right-hand sides.
