@@ -469,8 +469,7 @@ class Deformer:
         if not np.any(vec):                              # field mode, not dragged yet: nothing moves
             part = _Part(part.status, part.kkt, part.iterations, part.solver, part.message,
                          np.zeros(0, dtype=np.int64))
-        U[part.rows] = phi[part.rows, None] * vec[None, :]
-        return U, [part], int(solved)
+        return _spread(n, part.rows, phi, vec), [part], int(solved)
 
     def _phi(self, mode, q, lam_s):
         C, key = self._constraint_key()

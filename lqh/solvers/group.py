@@ -121,10 +121,8 @@ class GroupSolver:
         self._diag = self.Q.diagonal()
         self.should_stop = None      # optional callable: True means stop (raises lqh.errors.Cancelled)
         self._warm = None            # (key, S, X)
-        self._factor = None          # (working set bytes, LU of a Newton matrix on it)
         # Newton steps by CG preconditioned with a scalar (Kronecker) factor, kept while
-        # the working set stays (see _newton_step_scalar); False: block LU / its reuse
-        self.scalar_precond = True
+        # the working set stays (see _newton_step_scalar)
         self._scalar_factor = None   # (working set, LU of 2 Q_SS + diag(lw / ||x||))
         self.precond_maxiter = 300
         # while vertices may still enter, minimise on the working set only to this relative
@@ -160,7 +158,6 @@ class GroupSolver:
             # a singular Newton or support system (SuperLU "Factor is exactly singular"), a failed
             # factorisation: report it as a status, never a traceback or a half-updated field
             self._warm = None
-            self._factor = None
             self._scalar_factor = None
             C = np.asarray(C, dtype=np.int64)
             P = np.asarray(P, dtype=np.float64)
@@ -294,13 +291,13 @@ class GroupSolver:
                 break
             Nrm = X / nx[:, None]
             k = len(S)
-            if self.scalar_precond and reuse:
+            if reuse:
                 # inexact Newton: far from the optimum a rough direction does (forcing term
                 # 1e-3 x the relative gradient, between 1e-11 and 1e-2); near it, full accuracy
                 rtol = min(max(self.forcing * grel, 1e-11), 1e-2)
                 step, fresh = self._newton_step_scalar(S, QSS, lw / nx, Nrm, grad.ravel(), rtol)
             else:
-                step, fresh = self._newton_step(S, _hessian(QSS, lw / nx, Nrm), grad.ravel(), reuse)
+                step, fresh = self._newton_step_fresh(QSS, lw / nx, Nrm, grad.ravel())
             step = step.reshape(k, D)
             facts += fresh
             iters += 1
@@ -310,48 +307,11 @@ class GroupSolver:
             X = X_new
         return X, S, iters, facts
 
-    def _newton_step(self, S, H, g, reuse=True):
-        """Solve ``H d = -g`` by conjugate gradients preconditioned with the last factorisation.
-
-        The Hessian changes between Newton steps only through the
-        ``lw_i / ||x_i||`` blocks, and the working set by a few vertices: the
-        last LU, restricted to the vertices both sets share (a diagonal for
-        the new ones), is a close preconditioner. When CG does not converge
-        in 30 steps, or nothing is cached, a fresh sparse LU is made.
-        Returns ``(d, factorised)``.
-        """
-        import scipy.sparse.linalg as sla
-        D = H.shape[0] // len(S)
-        if reuse and self._factor is not None:
-            S0, lu = self._factor
-            if np.array_equal(S0, S):
-                apply = lu.solve
-            else:
-                pos = np.searchsorted(S0, S)
-                pos[pos >= len(S0)] = 0
-                shared = S0[pos] == S
-                rows_new = (pos[shared][:, None] * D + np.arange(D)).ravel()
-                rows_here = (np.flatnonzero(shared)[:, None] * D + np.arange(D)).ravel()
-                other = np.ones(H.shape[0], dtype=bool)
-                other[rows_here] = False
-                dinv = 1.0 / H.diagonal()
-                n0 = len(S0) * D
-
-                def apply(v):
-                    z = np.zeros(n0)
-                    z[rows_new] = v[rows_here]
-                    y = lu.solve(z)
-                    out = v * dinv
-                    out[rows_here] = y[rows_new]
-                    out[other] = v[other] * dinv[other]
-                    return out
-            M = sla.LinearOperator(H.shape, matvec=apply, dtype=np.float64)
-            d, info = sla.cg(H, -g, x0=apply(-g), rtol=1e-11, atol=0.0, maxiter=30, M=M)
-            if info == 0:
-                return d, 0
-        lu = splu_spd(H)
-        self._factor = (S.copy(), lu) if reuse else None
-        return lu.solve(-g), 1
+    @staticmethod
+    def _newton_step_fresh(QSS, c, Nrm, g):
+        """``H d = -g`` by a fresh sparse LU of the block Hessian: the canonical finish, whose
+        bits must not depend on factorisations kept from earlier steps. Returns ``(d, 1)``."""
+        return splu_spd(_hessian(QSS, c, Nrm)).solve(-g), 1
 
     def _newton_step_scalar(self, S, QSS, c, Nrm, g, rtol=1e-11):
         """CG on ``H d = -g`` preconditioned by ``(2 Q_SS + diag(c)) (x) I``: one scalar LU, D right-hand sides.
