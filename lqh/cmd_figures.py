@@ -17,7 +17,7 @@ def add_parser(sub):
         description="Compute the paper's figures with lqh and render them with polyscope on headless EGL: "
                     "DIR/fig1.png ... fig6.png, DIR/captions.json (what every panel shows: mesh, energy, "
                     "discretization, lam, support) and DIR/README.md. Progress goes to stderr.")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created if its parent exists)")
+    p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder (created if its parent exists)")
     p.add_argument("--only", nargs="+", choices=FIGURES, metavar="FIG",
                    help=f"render only these figures ({', '.join(FIGURES)})")
     p.set_defaults(func=cmd_figures)
