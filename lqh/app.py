@@ -63,6 +63,9 @@ ACTIONS = {
     "report": "true: print the state as JSON (camera, handles, fixed, offset, last solve)",
 }
 
+#: Time each frame hands the GIL to a busy solver thread.
+YIELD_SECONDS = 0.01
+
 _LAM_RANGE = {"consistent": (1.0, 1e9), "paper": (1e-4, 1e4)}
 _PANEL_W = 360
 
@@ -686,6 +689,11 @@ class App:
         self.frame_times.append(time.perf_counter() - t0)
         if len(self.frame_times) > 10000:
             del self.frame_times[:5000]
+        if not self.worker.idle:
+            # polyscope's frame loop holds the GIL outside this callback, so the solver thread
+            # runs only when the callback lets it: without this pause a solve in a real window
+            # took 15x its headless time (18 s against 1.2 s on the blob)
+            time.sleep(YIELD_SECONDS)
 
     # -- scripted runs -------------------------------------------------
     def tick(self, n=1):
