@@ -774,8 +774,7 @@ class _Base:
         self.is_add = np.zeros(0, dtype=bool)
         self.M = np.zeros((0, 0))                  # T - K^T Q_BB^-1 K over all columns (a view of _Mbuf)
         self._Mbuf = np.zeros((0, 0))
-        self._Ksp = None                           # K as a CSC matrix
-        self.Kr = [np.zeros(0, dtype=np.int64)]    # per-batch K entries: B position, column, value
+        self.Kr = [np.zeros(0, dtype=np.int64)]    # per-batch K entries: B position, column (sorted), value
         self.Kc = [np.zeros(0, dtype=np.int64)]
         self.Kv = [np.zeros(0)]
         self._Kall = None
@@ -807,10 +806,15 @@ class _Base:
         self.Kv.append(vals)
         self._Kall = None
         n1 = n0 + k
-        # G[:, new] = K^T Z_new for every column, old and new (K kept as CSC, appended to)
-        block = sp.csc_matrix((vals, (rows, cols)), shape=(nb, k))
-        self._Ksp = block if self._Ksp is None else sp.hstack([self._Ksp, block], format="csc")
-        Gnew = np.asarray(self._Ksp.T @ Znew)
+        # G[:, new] = K^T Z_new for every column, old and new. The K entries are sorted by
+        # column, so K^T is a CSR matrix as it stands (scipy's COO route and hstack cost
+        # ~0.3 ms a call, against ~0.03 ms for this); one column is a bincount.
+        Kr, Kc, Kv = self._K_entries()
+        if k == 1:
+            Gnew = np.bincount(Kc, weights=Kv * Znew[Kr, 0], minlength=n1)[:, None]
+        else:
+            indptr = np.searchsorted(Kc, np.arange(n1 + 1))
+            Gnew = sp.csr_matrix((Kv, Kr, indptr), shape=(n1, nb)) @ Znew
         if n1 > len(self._Mbuf):                   # grown by doubling, up to max_columns
             size = max(n1, min(max(2 * n1, 128), self.max_columns))
             buf = np.zeros((size, size))
