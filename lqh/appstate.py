@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import Cancelled, InputError, LqhError
+from .solvers import local as local_solver
 
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 DEFAULT_MESH = ASSETS / "blob.obj"
@@ -467,6 +468,10 @@ class SolverWorker:
         try:
             self._deformer(Params())
         except Exception:                      # a bad mesh shows its error at the first solve instead
+            pass
+        try:
+            local_solver.warm_up()             # compiles the solver's kernels on a first run (a few s)
+        except Exception:                      # pragma: no cover - the first solve compiles them instead
             pass
         self.setting_up = False
         while True:

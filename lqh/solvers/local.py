@@ -64,9 +64,10 @@ import contextlib
 import time
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
+from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs
 
+from . import _kernels as K
 from .base import Outcome, splu_spd
 
 # Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh.
@@ -101,6 +102,21 @@ def lam_for_radius(E, handle, p, radius):
     handles = np.atleast_1d(handle)
     lam_c = np.abs(p) * (K * np.sqrt(E.area) / radius) ** k
     return float(lam_c / _consistent_lam_factor(E, handles)[0])
+
+
+def warm_up():
+    """Compile the solver's kernels, or load them from numba's disk cache, with a few small solves.
+
+    The first compilation on a machine takes a few seconds; the app runs this
+    on its solver thread at start-up so that the first drag does not wait.
+    """
+    from ..fields import LocalizedField
+    from ..shapes import icosphere
+    V, F = icosphere(2)
+    field = LocalizedField(V, F)
+    for p, lam in ((1.0, 300.0), (1.05, 300.0), (1.05, 30.0)):     # cold, warm path, cold again
+        field.solve([0], [p], lam)
+    field.solve([0, 7], [1.0, -0.5], 300.0, fixed=[40])
 
 
 # ----- BLAS threads ------------------------------------------------------------------
@@ -139,7 +155,8 @@ def _gather(indptr, indices, data, idx):
     total = int(lens.sum())
     offs = np.repeat(starts - (np.cumsum(lens) - lens), lens) + np.arange(total)
     rows = np.repeat(np.arange(len(idx)), lens)
-    return rows, indices[offs], (data[offs] if data is not None else None)
+    # vertex sets are int64 throughout (one compiled variant of each kernel)
+    return rows, indices[offs].astype(np.int64), (data[offs] if data is not None else None)
 
 
 def _positions(sorted_set, items):
@@ -219,9 +236,8 @@ class _Window:
         self.w = w[W]
 
     def contains(self, S):
-        """True when every vertex of ``S`` is in the core (its Q-row lies inside W)."""
-        pos = _positions(self.W, S)
-        return bool(np.all(pos >= 0) and np.all(self.core[pos]))
+        """True when every vertex of sorted ``S`` is in the core (its Q-row lies inside W)."""
+        return bool(K.locate(self.W, self.core, S)[1])
 
 
 def _apply_events(S, s, verts, signs):
@@ -304,10 +320,10 @@ class LocalBackend:
 
     def _window(self, S, nzC):
         """The current window if it still holds ``S`` and the non-zero constraints, else a new one."""
-        seeds = _merge(S, nzC)
         win = self._win
-        if win is not None and win.contains(seeds):
+        if win is not None and win.contains(S) and win.contains(nzC):
             return win
+        seeds = _merge(S, nzC)
         self._win = _Window(self._Q, _dilate(self._Q, seeds, self.margin), self._is_free, self._wvec)
         return self._win
 
@@ -498,15 +514,16 @@ class LocalBackend:
         u0, u1 = np.zeros(m), np.zeros(m)
         u0[cpos[inw]] = p[inw]
         u1[cpos[inw]] = p1[inw]
-        Sl = _positions(win.W, S)
+        Sl = K.locate(win.W, win.core, S)[0]
         fresh = False
         x1 = np.zeros(0)                     # an empty support has no leaving events
+        Qw = (win.Q.indptr, win.Q.indices, win.Q.data)
         if len(S):
-            y1c = win.Q @ u1
+            y1c = K.matvec(*Qw, u1)
             x1, fresh, _ = self._solve_S(S, -y1c[Sl] - 0.5 * lam1 * win.w[Sl] * s)
             u0[Sl] = x
             u1[Sl] = x1
-        g0, g1 = 2.0 * (win.Q @ u0), 2.0 * (win.Q @ u1)
+        g0, g1 = 2.0 * K.matvec(*Qw, u0), 2.0 * K.matvec(*Qw, u1)
         # leaving: a support value reaching zero
         lv = np.flatnonzero(np.sign(x1) != s) if len(S) else _EMPTY
         t_leave = x[lv] / (x[lv] - x1[lv])
@@ -551,7 +568,8 @@ class LocalBackend:
                 from ..errors import Cancelled
                 raise Cancelled("the solve was superseded by a newer request")
             it += 1
-            if win is None or self._win is not win or not win.contains(S):
+            Sl, inside = (None, False) if win is None or self._win is not win else K.locate(win.W, win.core, S)
+            if not inside:
                 win = self._window(S, nzC)
                 m = len(win.W)
                 cpos = _positions(win.W, C)
@@ -561,7 +579,7 @@ class LocalBackend:
                 qc = win.Q @ uC                   # Q_WC p
                 lw = lam * win.w
                 absC = float(np.dot(win.w[cpos[inw]], np.abs(p[inw])))
-            Sl = _positions(win.W, S)
+                Sl = K.locate(win.W, win.core, S)[0]
             x = np.zeros(0)
             bordered = False
             if len(S):
@@ -574,19 +592,13 @@ class LocalBackend:
                 if t < 1.0:                     # a sign changed: re-solve on the smaller set
                     x_safe = (S, x)
                     continue
-                Sl = _positions(win.W, S)
-            uW = uC.copy()
-            uW[Sl] = x
-            y = win.Q @ uW                        # (Q u)_W, exact while S is in the core
-            energy = float(np.dot(uW, y)) + lam * (float(np.dot(win.w[Sl], np.abs(x))) + absC)
+                Sl = K.locate(win.W, win.core, S)[0]
+            # u on the window, y = (Q u)_W (exact while S is in the core), the energy, the
+            # violations off the support, the wrong-signed on it, and the entering
+            uW, y, quad, l1, viol, wrong, entering = K.evaluate(
+                win.Q.indptr, win.Q.indices, win.Q.data, uC, Sl, x, s, lw, win.w, win.free, thr)
+            energy = quad + lam * (l1 + absC)
             g = 2.0 * y
-            inS = np.zeros(m, dtype=bool)
-            inS[Sl] = True
-            off = win.free & ~inS
-            viol = np.zeros(m)
-            viol[off] = np.maximum(np.abs(g[off]) - lw[off], 0.0) / lw[off]
-            wrong = np.sign(x) != s
-            entering = np.flatnonzero(viol > thr)
             if not wrong.any() and not entering.size:
                 self.trace.append((len(S), 0, 0, safe))
                 res.converged = True
@@ -598,6 +610,8 @@ class LocalBackend:
                 # `viol` are the whole-mesh KKT residual (g vanishes outside W).
                 stat = np.abs(g[Sl] + lw[Sl] * s) / lw[Sl]
                 kkt = float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
+                off = win.free.copy()
+                off[Sl] = False
                 for _ in range(3):
                     if kkt <= 1e-3 * tol:
                         break
@@ -650,10 +664,7 @@ class LocalBackend:
                     cut = np.sort(np.concatenate([sw[wrong], se]))[::-1][m_ch - 1]
                     keep = ~wrong | (sw < cut)
                     entering = entering[se >= cut]
-                S_new = np.concatenate([S[keep], win.W[entering]])
-                s_new = np.concatenate([np.where(flip, -s, s)[keep], -np.sign(g[entering])])
-                order = np.argsort(S_new)
-                S_new, s_new = S_new[order], s_new[order]
+                S_new, s_new = K.merge_signed(S, s, keep, flip, win.W[entering], -np.sign(g[entering]))
                 sig = hash((S_new.tobytes(), s_new.tobytes()))
                 if sig in seen or it >= self.pdas_iter:
                     if not safe_ok:
@@ -844,12 +855,9 @@ class _Base:
         self.ncol = n1
 
     def _column_of(self, verts):
-        """The cached column of each of ``verts`` (-1 when it has none)."""
+        """The cached column of each of sorted ``verts`` (-1 when it has none)."""
         vs, cols = self._sorted
-        if not len(vs):
-            return np.full(len(verts), -1, dtype=np.int64)
-        pos = _positions(vs, verts)
-        return np.where(pos >= 0, cols[pos], -1)
+        return K.columns_of(vs, cols, verts)
 
     def _columns(self, Q, verts, add, idx):
         """The columns of ``verts`` given their cached ones ``idx`` (-1: none yet, solved now)."""
@@ -866,12 +874,7 @@ class _Base:
         if len(S) == nb and np.array_equal(S, self.B):
             self.last_bordered = False
             return self.lu.solve(rhs)
-        pos = _positions(self.B, S)
-        hit = pos >= 0
-        present = np.zeros(nb, dtype=bool)
-        present[pos[hit]] = True
-        A = S[~hit]
-        D = self.B[~present]
+        pos, A, D = K.split_sets(self.B, S)
         k = len(A) + len(D)
         if k > max_border or self.ncol + k > self.max_columns:
             return None
@@ -882,24 +885,18 @@ class _Base:
         J = np.concatenate([self._columns(Q, A, True, colA), self._columns(Q, D, False, colD)])
         jkey = J.tobytes()
         if jkey != self._jkey:
-            self._hlu = sla.lu_factor(self.M[np.ix_(J, J)], check_finite=False)
-            Kr, Kc, Kv = self._K_entries()
+            # LAPACK directly: scipy's lu_factor/lu_solve wrappers cost ~5-10 us a call more
+            lu, piv, info = _dgetrf(self.M[np.ix_(J, J)], overwrite_a=True)
+            if info != 0:
+                return None                   # a singular border: a fresh factor of Q_SS instead
+            self._hlu = (lu, piv)
             # K entries of the columns J, with their position in J
-            loc = np.full(self.ncol, -1, dtype=np.int64)
-            loc[J] = np.arange(k)
-            sel = loc[Kc] >= 0
-            self._kj = (Kr[sel], loc[Kc[sel]], Kv[sel])
+            self._kj = K.select_columns(*self._K_entries(), J, self.ncol)
             self._jkey = jkey
         rows, cj, vals = self._kj
-        rB = np.zeros(nb)
-        rB[pos[hit]] = rhs[hit]
+        rB, top = K.bordered_rhs(nb, k, pos, rhs)        # [r_B with zeros at D], [r_A; 0]
         zb = self.lu.solve(rB)
-        top = np.zeros(k)
-        top[:len(A)] = rhs[~hit]
-        top -= np.bincount(cj, weights=vals * zb[rows], minlength=k)
-        yv = sla.lu_solve(self._hlu, top, check_finite=False)
-        xB = self.lu.solve(rB - np.bincount(rows, weights=vals * yv[cj], minlength=nb))
-        x = np.empty(len(S))
-        x[hit] = xB[pos[hit]]
-        x[~hit] = yv[:len(A)]
-        return x
+        K.sub_KT(top, rows, cj, vals, zb)
+        yv = _dgetrs(*self._hlu, top)[0]
+        K.sub_K(rB, rows, cj, vals, yv)
+        return K.bordered_x(pos, self.lu.solve(rB), yv)

@@ -1,0 +1,259 @@
+"""Compiled (numba) kernels for the local solver's inner loop.
+
+A warm solve is a few tens of PDAS iterations on a ~1k-vertex support, and
+each iteration is two triangular solves (~0.1 ms each) plus bookkeeping over
+index sets: positions of one sorted set in another, scatters, a window-sized
+product with Q, the violation test. In numpy that bookkeeping is some 150
+calls, each a separate pass, and it cost twice the solves (py-spy on a horse
+drag). Each kernel here fuses one such group into a single pass. All sets are
+sorted unique int64 arrays, and every kernel is O(size of its arguments),
+never O(n).
+
+The kernels are compiled on first use and cached on disk (``cache=True``);
+:func:`warm_up` compiles them all on a tiny problem, which the app runs on
+its worker thread at start-up.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_JIT = dict(cache=True, nogil=True, boundscheck=False)
+
+
+@njit(**_JIT)
+def locate(W, core, S):
+    """Positions of sorted ``S`` in sorted ``W`` (-1 when absent), and whether all are in the core."""
+    m, n = W.shape[0], S.shape[0]
+    pos = np.empty(n, np.int64)
+    inside = True
+    i = 0
+    for j in range(n):
+        v = S[j]
+        while i < m and W[i] < v:
+            i += 1
+        if i < m and W[i] == v:
+            pos[j] = i
+            if not core[i]:
+                inside = False
+        else:
+            pos[j] = -1
+            inside = False
+    return pos, inside
+
+
+@njit(**_JIT)
+def positions_sorted(keys, items):
+    """Position of each of sorted ``items`` in sorted ``keys`` (-1 when absent)."""
+    m, n = keys.shape[0], items.shape[0]
+    pos = np.empty(n, np.int64)
+    i = 0
+    for j in range(n):
+        v = items[j]
+        while i < m and keys[i] < v:
+            i += 1
+        pos[j] = i if (i < m and keys[i] == v) else -1
+    return pos
+
+
+@njit(**_JIT)
+def split_sets(B, S):
+    """For sorted B and S: positions of S in B (-1 when absent), A = S - B, D = B - S."""
+    nb, ns = B.shape[0], S.shape[0]
+    pos = np.empty(ns, np.int64)
+    present = np.zeros(nb, np.bool_)
+    A = np.empty(ns, np.int64)
+    na = 0
+    i = 0
+    for j in range(ns):
+        v = S[j]
+        while i < nb and B[i] < v:
+            i += 1
+        if i < nb and B[i] == v:
+            pos[j] = i
+            present[i] = True
+        else:
+            pos[j] = -1
+            A[na] = v
+            na += 1
+    D = np.empty(nb - (ns - na), np.int64)
+    nd = 0
+    for i in range(nb):
+        if not present[i]:
+            D[nd] = B[i]
+            nd += 1
+    return pos, A[:na], D[:nd]
+
+
+@njit(**_JIT)
+def columns_of(keys, cols, items):
+    """The cached column of each of sorted ``items`` (keys sorted, cols their columns; -1 when none)."""
+    pos = positions_sorted(keys, items)
+    out = np.empty(items.shape[0], np.int64)
+    for j in range(items.shape[0]):
+        out[j] = cols[pos[j]] if pos[j] >= 0 else -1
+    return out
+
+
+@njit(**_JIT)
+def select_columns(Kr, Kc, Kv, J, ncol):
+    """The K entries of the columns J: (B position, position in J, value)."""
+    loc = np.full(ncol, -1, np.int64)
+    for t in range(J.shape[0]):
+        loc[J[t]] = t
+    cnt = 0
+    for e in range(Kc.shape[0]):
+        if loc[Kc[e]] >= 0:
+            cnt += 1
+    rows = np.empty(cnt, np.int64)
+    cj = np.empty(cnt, np.int64)
+    vals = np.empty(cnt)
+    c = 0
+    for e in range(Kc.shape[0]):
+        t = loc[Kc[e]]
+        if t >= 0:
+            rows[c] = Kr[e]
+            cj[c] = t
+            vals[c] = Kv[e]
+            c += 1
+    return rows, cj, vals
+
+
+@njit(**_JIT)
+def bordered_rhs(nb, k, pos, rhs):
+    """``rB`` (the right-hand side on B, zero on the dropped) and ``top`` ([r_A; 0])."""
+    rB = np.zeros(nb)
+    top = np.zeros(k)
+    a = 0
+    for j in range(pos.shape[0]):
+        if pos[j] >= 0:
+            rB[pos[j]] = rhs[j]
+        else:
+            top[a] = rhs[j]
+            a += 1
+    return rB, top
+
+
+@njit(**_JIT)
+def sub_KT(top, rows, cj, vals, z):
+    """``top -= K_J^T z`` in place."""
+    for e in range(rows.shape[0]):
+        top[cj[e]] -= vals[e] * z[rows[e]]
+
+
+@njit(**_JIT)
+def sub_K(r, rows, cj, vals, y):
+    """``r -= K_J y`` in place."""
+    for e in range(rows.shape[0]):
+        r[rows[e]] -= vals[e] * y[cj[e]]
+
+
+@njit(**_JIT)
+def bordered_x(pos, xB, yv):
+    """``x`` on S from ``x_B`` (at the B positions) and the added values ``y_A``."""
+    x = np.empty(pos.shape[0])
+    a = 0
+    for j in range(pos.shape[0]):
+        if pos[j] >= 0:
+            x[j] = xB[pos[j]]
+        else:
+            x[j] = yv[a]
+            a += 1
+    return x
+
+
+@njit(**_JIT)
+def matvec(indptr, indices, data, u):
+    """``Q u`` for a CSR matrix, summing each row in its stored order (as scipy does)."""
+    m = indptr.shape[0] - 1
+    y = np.empty(m)
+    for i in range(m):
+        acc = 0.0
+        for e in range(indptr[i], indptr[i + 1]):
+            acc += data[e] * u[indices[e]]
+        y[i] = acc
+    return y
+
+
+@njit(**_JIT)
+def evaluate(indptr, indices, data, uC, Sl, x, s, lw, w, free, thr):
+    """One PDAS iterate on the window: ``u``, ``y = Q u``, the energy's quadratic and l1 parts,
+    the violations off the support, the wrong-signed mask and the entering (window positions).
+    """
+    m = uC.shape[0]
+    uW = uC.copy()
+    inS = np.zeros(m, np.bool_)
+    l1 = 0.0
+    wrong = np.zeros(Sl.shape[0], np.bool_)
+    for j in range(Sl.shape[0]):
+        uW[Sl[j]] = x[j]
+        inS[Sl[j]] = True
+        l1 += w[Sl[j]] * abs(x[j])
+        sx = 1.0 if x[j] > 0 else (-1.0 if x[j] < 0 else 0.0)
+        wrong[j] = sx != s[j]
+    y = matvec(indptr, indices, data, uW)
+    quad = 0.0
+    for i in range(m):
+        quad += uW[i] * y[i]
+    viol = np.zeros(m)
+    ent = np.empty(m, np.int64)
+    ne = 0
+    for i in range(m):
+        if free[i] and not inS[i]:
+            v = abs(2.0 * y[i]) - lw[i]
+            v = v / lw[i] if v > 0.0 else 0.0
+            viol[i] = v
+            if v > thr:
+                ent[ne] = i
+                ne += 1
+    return uW, y, quad, l1, viol, wrong, ent[:ne]
+
+
+@njit(**_JIT)
+def merge_signed(S, s, keep, flip, Wn, sn):
+    """Sorted union of ``S[keep]`` (signs ``s``, negated where ``flip``) and sorted ``Wn`` (signs ``sn``)."""
+    nk = 0
+    for j in range(S.shape[0]):
+        if keep[j]:
+            nk += 1
+    n = nk + Wn.shape[0]
+    out = np.empty(n, np.int64)
+    so = np.empty(n)
+    i = j = c = 0
+    ns = S.shape[0]
+    while True:
+        while i < ns and not keep[i]:
+            i += 1
+        if i >= ns and j >= Wn.shape[0]:
+            break
+        if j >= Wn.shape[0] or (i < ns and S[i] < Wn[j]):
+            out[c] = S[i]
+            so[c] = -s[i] if flip[i] else s[i]
+            i += 1
+        else:
+            out[c] = Wn[j]
+            so[c] = sn[j]
+            j += 1
+        c += 1
+    return out, so
+
+
+def warm_up():
+    """Compile (or load from the disk cache) every kernel on a tiny problem."""
+    B = np.array([0, 2, 3], dtype=np.int64)
+    S = np.array([0, 1, 3], dtype=np.int64)
+    core = np.ones(4, dtype=bool)
+    locate(np.arange(4, dtype=np.int64), core, S)
+    pos, A, D = split_sets(B, S)
+    columns_of(B, np.arange(3, dtype=np.int64), A)
+    select_columns(np.zeros(1, np.int64), np.zeros(1, np.int64), np.ones(1), np.zeros(1, np.int64), 1)
+    rB, top = bordered_rhs(3, 2, pos, np.ones(3))
+    e = np.zeros(1, np.int64)
+    sub_KT(top, e, e, np.ones(1), rB)
+    sub_K(rB, e, e, np.ones(1), top)
+    bordered_x(pos, rB, top)
+    indptr = np.arange(5, dtype=np.int32)
+    indices = np.arange(4, dtype=np.int32)
+    evaluate(indptr, indices, np.ones(4), np.zeros(4), pos.clip(0), np.ones(3), np.ones(3), np.ones(4),
+             np.ones(4), core, 1e-9)
+    merge_signed(S, np.ones(3), np.ones(3, dtype=bool), np.zeros(3, dtype=bool), A, np.ones(len(A)))
