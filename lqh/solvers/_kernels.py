@@ -210,6 +210,61 @@ def evaluate(indptr, indices, data, uC, Sl, x, s, lw, w, free, thr):
 
 
 @njit(**_JIT)
+def path_events(indptr, indices, data, u0, u1, Sl, S, s, x, x1, W, w, free, lam, lam1, thr):
+    """Events on the straight path from ``x`` at (p, lam) to ``x1`` at (p1, lam1), S and signs fixed.
+
+    ``u0`` and ``u1`` hold the constraint values on the window and receive
+    ``x`` and ``x1``. Returns (times, vertices, new signs with 0 for
+    leaving), leaving events first in S's order, then entering in W's
+    order: a support value reaching zero, or an off-support ``|g|`` reaching
+    ``lam w`` (``|g| - lam w`` is convex along the path and <= 0 at its start).
+    """
+    m, ns = u0.shape[0], Sl.shape[0]
+    inS = np.zeros(m, np.bool_)
+    for j in range(ns):
+        u0[Sl[j]] = x[j]
+        u1[Sl[j]] = x1[j]
+        inS[Sl[j]] = True
+    y0 = matvec(indptr, indices, data, u0)
+    y1 = matvec(indptr, indices, data, u1)
+    times = np.empty(ns + m)
+    verts = np.empty(ns + m, np.int64)
+    signs = np.empty(ns + m)
+    c = 0
+    for j in range(ns):
+        sx = 1.0 if x1[j] > 0 else (-1.0 if x1[j] < 0 else 0.0)
+        if sx != s[j]:
+            times[c] = x[j] / (x[j] - x1[j])
+            verts[c] = S[j]
+            signs[c] = 0.0
+            c += 1
+    for i in range(m):
+        if not free[i] or inS[i]:
+            continue
+        la, lb = lam * w[i], lam1 * w[i]
+        a, b = 2.0 * y0[i], 2.0 * y1[i]
+        if not abs(b) - lb > thr * lb:
+            continue
+        up = dn = np.inf
+        den = (b - a) - (lb - la)                  # g = +lam w: enters negative
+        if b > 0 and den != 0.0:
+            t = (la - a) / den
+            if 0.0 <= t <= 1.0:
+                up = t
+        den = (b - a) + (lb - la)                  # g = -lam w: enters positive
+        if b < 0 and den != 0.0:
+            t = (-la - a) / den
+            if 0.0 <= t <= 1.0:
+                dn = t
+        te = min(up, dn)
+        times[c] = te if te < np.inf else 1.0
+        verts[c] = W[i]
+        signs[c] = -1.0 if up <= dn else 1.0
+        c += 1
+    return times[:c], verts[:c], signs[:c]
+
+
+@njit(**_JIT)
 def merge_signed(S, s, keep, flip, Wn, sn):
     """Sorted union of ``S[keep]`` (signs ``s``, negated where ``flip``) and sorted ``Wn`` (signs ``sn``)."""
     nk = 0
@@ -256,4 +311,6 @@ def warm_up():
     indices = np.arange(4, dtype=np.int32)
     evaluate(indptr, indices, np.ones(4), np.zeros(4), pos.clip(0), np.ones(3), np.ones(3), np.ones(4),
              np.ones(4), core, 1e-9)
+    path_events(indptr, indices, np.ones(4), np.zeros(4), np.zeros(4), pos.clip(0), S, np.ones(3), np.ones(3),
+                -np.ones(3), np.arange(4, dtype=np.int64), np.ones(4), core, 1.0, 2.0, 1e-9)
     merge_signed(S, np.ones(3), np.ones(3, dtype=bool), np.zeros(3, dtype=bool), A, np.ones(len(A)))

@@ -521,29 +521,8 @@ class LocalBackend:
         if len(S):
             y1c = K.matvec(*Qw, u1)
             x1, fresh, _ = self._solve_S(S, -y1c[Sl] - 0.5 * lam1 * win.w[Sl] * s)
-            u0[Sl] = x
-            u1[Sl] = x1
-        g0, g1 = 2.0 * K.matvec(*Qw, u0), 2.0 * K.matvec(*Qw, u1)
-        # leaving: a support value reaching zero
-        lv = np.flatnonzero(np.sign(x1) != s) if len(S) else _EMPTY
-        t_leave = x[lv] / (x[lv] - x1[lv])
-        # entering: |g| reaching lam w (|g| - lam w is convex along the path, <= 0 at the start)
-        inS = np.zeros(m, dtype=bool)
-        inS[Sl] = True
-        la, lb = lam * win.w, lam1 * win.w
         thr = min(prob.tol, 1e-6) * 1e-3             # as in _run
-        off = np.flatnonzero(win.free & ~inS & (np.abs(g1) - lb > thr * lb))
-        a, b, la, lb = g0[off], g1[off], la[off], lb[off]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            up = (la - a) / ((b - a) - (lb - la))        # g = +lam w: enters negative
-            dn = (-la - a) / ((b - a) + (lb - la))       # g = -lam w: enters positive
-        up = np.where((up >= 0) & (up <= 1) & (b > 0), up, np.inf)
-        dn = np.where((dn >= 0) & (dn <= 1) & (b < 0), dn, np.inf)
-        t_enter = np.minimum(up, dn)
-        t_enter = np.where(np.isfinite(t_enter), t_enter, 1.0)
-        times = np.concatenate([t_leave, t_enter])
-        verts = np.concatenate([S[lv], win.W[off]])
-        signs = np.concatenate([np.zeros(len(lv)), np.where(up <= dn, -1.0, 1.0)])
+        times, verts, signs = K.path_events(*Qw, u0, u1, Sl, S, s, x, x1, win.W, win.w, win.free, lam, lam1, thr)
         order = np.argsort(times, kind="stable")
         return times[order], verts[order], signs[order], int(fresh)
 
