@@ -277,7 +277,10 @@ class LocalizedField:
             msg = str(exc).splitlines()[0][:200] if str(exc) else ""
             return Outcome(u, 0, "failed", f"{getattr(backend, 'name', 'solver')} raised "
                                            f"{type(exc).__name__}: {msg}")
-        if out.u is None or not np.all(np.isfinite(out.u)):
+        # a backend that knows its support wrote zeros everywhere else: check only there
+        # (the whole field is 1.1 ms at 640k vertices, against a ~10 ms warm solve)
+        sup = getattr(out, "support", None)
+        if out.u is None or not np.all(np.isfinite(out.u if sup is None else out.u[sup])):
             u = np.zeros(prob.n)
             u[prob.C] = prob.p
             return Outcome(u, out.iterations, "failed",

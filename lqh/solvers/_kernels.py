@@ -293,6 +293,24 @@ def merge_signed(S, s, keep, flip, Wn, sn):
     return out, so
 
 
+@njit(**_JIT)
+def group_hessian(indptr, indices, data, V, c, N):
+    """``(2 Q_SS (x) I + blockdiag(c_i (I - n_i n_i^T))) V`` for V of shape (k, D), vertex-major."""
+    k, D = V.shape
+    out = np.empty((k, D))
+    for i in range(k):
+        dot = 0.0
+        for d in range(D):
+            acc = 0.0
+            for e in range(indptr[i], indptr[i + 1]):
+                acc += data[e] * V[indices[e], d]
+            out[i, d] = 2.0 * acc
+            dot += N[i, d] * V[i, d]
+        for d in range(D):
+            out[i, d] += c[i] * (V[i, d] - N[i, d] * dot)
+    return out
+
+
 def warm_up():
     """Compile (or load from the disk cache) every kernel on a tiny problem."""
     B = np.array([0, 2, 3], dtype=np.int64)
@@ -313,4 +331,5 @@ def warm_up():
              np.ones(4), core, 1e-9)
     path_events(indptr, indices, np.ones(4), np.zeros(4), np.zeros(4), pos.clip(0), S, np.ones(3), np.ones(3),
                 -np.ones(3), np.arange(4, dtype=np.int64), np.ones(4), core, 1.0, 2.0, 1e-9)
+    group_hessian(indptr, indices, np.ones(4), np.ones((4, 3)), np.ones(4), np.ones((4, 3)))
     merge_signed(S, np.ones(3), np.ones(3, dtype=bool), np.zeros(3, dtype=bool), A, np.ones(len(A)))

@@ -48,7 +48,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from . import _kernels as K
 from .base import splu_spd
+from .local import _gather, _positions, _submatrix
 
 __all__ = ["GroupOutcome", "GroupSolver", "group_kkt_residual", "group_objective"]
 
@@ -103,6 +105,45 @@ def _hessian(QSS, c, Nrm):
     cc = (np.arange(k)[:, None, None] * D + np.arange(D)[None, None, :]).repeat(D, axis=1)
     return sp.kron(2.0 * QSS, sp.identity(D), format="csr") + sp.csr_matrix(
         (blocks.ravel(), (r.ravel(), cc.ravel())), shape=(k * D, k * D))
+
+
+def _pcg(A, M, b, x, rtol, maxiter):
+    """Preconditioned conjugate gradients for SPD ``A`` from ``x``: the solution once
+    ``||b - A x|| <= rtol ||b||``, or None after ``maxiter`` steps (scipy's ``cg`` with its
+    LinearOperator wrappers, less their overhead)."""
+    r = b - A(x)
+    bound = rtol * np.sqrt(b @ b)
+    z = M(r)
+    p = z.copy()
+    rz = r @ z
+    for _ in range(maxiter + 1):
+        if np.sqrt(r @ r) <= bound:
+            return x
+        Ap = A(p)
+        pAp = p @ Ap
+        if not pAp > 0:
+            return None                      # breakdown: the caller's direct solve
+        alpha = rz / pAp
+        x = x + alpha * p
+        r = r - alpha * Ap
+        z = M(r)
+        rz_new = r @ z
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+    return None
+
+
+def _blocks(Q, S, C, P):
+    """``(Q_SS, Q_SC P)`` for sorted ``S``, by gathering rows (scipy's fancy indexing of the
+    whole-mesh matrix cost 16% of a rotation drag step). ``Q_SS`` is CSR in S's numbering."""
+    QSS, _ = _submatrix(Q, S)
+    r, c, v = _gather(Q.indptr, Q.indices, Q.data, S)
+    order = np.argsort(C, kind="stable")
+    pos = _positions(C[order], c)
+    hit = pos >= 0
+    B = np.zeros((len(S), P.shape[1]))
+    np.add.at(B, r[hit], v[hit, None] * P[order[pos[hit]]])
+    return QSS, B
 
 
 class GroupSolver:
@@ -262,20 +303,21 @@ class GroupSolver:
     def _unregularised(self, S, C, P):
         if len(S) == 0:
             return np.zeros((0, P.shape[1]))
-        QSS = self.Q[S][:, S]
-        B = self.Q[S][:, C] @ P
+        QSS, B = _blocks(self.Q, S, C, P)
         return splu_spd(QSS).solve(-B)
 
     def _minimise_on(self, S, X, C, P, lam, tol, reuse=True):
         """Damped Newton on ``S``, dropping vertices whose block optimum is zero."""
         iters = facts = 0
         D = P.shape[1]
+        blocks = None                            # (S, Q_SS, Q_SC P), kept while S stays
         while len(S):
             if self.should_stop is not None and self.should_stop():
                 from ..errors import Cancelled
                 raise Cancelled("the solve was superseded by a newer request")
-            QSS = self.Q[S][:, S].tocsr()
-            B = self.Q[S][:, C] @ P
+            if blocks is None or not np.array_equal(blocks[0], S):
+                blocks = (S, *_blocks(self.Q, S, C, P))
+            QSS, B = blocks[1], blocks[2]
             lw = lam * self.w[S]
             dq = self._diag[S]
             X, keep = self._drop(QSS, B, X, lw, dq)
@@ -323,15 +365,12 @@ class GroupSolver:
         against 4.4 ms on a 1,100-vertex horse support); it is kept while the working set
         stays. When CG does not converge, a block LU. Returns ``(d, factorisations)``.
         """
-        import scipy.sparse.linalg as sla
         k, D = Nrm.shape
-        shape = (k * D, k * D)
+        Qk = (QSS.indptr, QSS.indices, QSS.data)
+        Nrm = np.ascontiguousarray(Nrm)
 
         def hess(v):
-            V = v.reshape(k, D)
-            out = 2.0 * (QSS @ V) + c[:, None] * (V - Nrm * np.einsum("ij,ij->i", Nrm, V)[:, None])
-            return out.ravel()
-        H = sla.LinearOperator(shape, matvec=hess, dtype=np.float64)
+            return K.group_hessian(*Qk, v.reshape(k, D), c, Nrm).ravel()
         fresh = 0
         cached = self._scalar_factor
         if cached is None or not np.array_equal(cached[0], S):
@@ -344,9 +383,8 @@ class GroupSolver:
 
         def apply(v):
             return lu.solve(np.ascontiguousarray(v.reshape(k, D))).ravel()
-        M = sla.LinearOperator(shape, matvec=apply, dtype=np.float64)
-        d, info = sla.cg(H, -g, x0=apply(-g), rtol=rtol, atol=0.0, maxiter=self.precond_maxiter, M=M)
-        if info == 0:
+        d = _pcg(hess, apply, -g, apply(-g), rtol, self.precond_maxiter)
+        if d is not None:
             return d, fresh
         return splu_spd(_hessian(QSS, c, Nrm)).solve(-g), fresh + 1
 
@@ -409,7 +447,7 @@ class GroupSolver:
         if cand.size == 0:
             return X, keep
         X = X.copy()
-        QC = QSS.tocsc()
+        QC = QSS                                 # symmetric: row i holds column i
         cand = cand[np.argsort(hn[cand] / lw[cand])]
         for i in cand:
             hi = H[i]

@@ -112,6 +112,7 @@ def warm_up():
     """
     from ..fields import LocalizedField
     from ..shapes import icosphere
+    K.warm_up()
     V, F = icosphere(2)
     field = LocalizedField(V, F)
     for p, lam in ((1.0, 300.0), (1.05, 300.0), (1.05, 30.0)):     # cold, warm path, cold again
