@@ -313,6 +313,8 @@ def run_bench(workloads, quick=False, progress=sys.stderr, osqp_limit=OSQP_LIMIT
         budget = 1.5 if quick else 4.0
     rows, notes = [], []
     skipped = {"osqp": [], "clarabel": [], "large": []}
+    from .solvers.local import warm_up
+    warm_up()                      # load (or compile) the solver kernels before anything is timed
     for wl in workloads:
         V, F = wl.load()
         V = np.asarray(V, dtype=np.float64)

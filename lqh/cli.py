@@ -137,8 +137,12 @@ def build_parser():
 def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
+    from .solvers import kernels
+    # a one-shot command: numba's start-up (~1.5 s) costs more than it saves over a solve or two
+    impl = "numba" if args.command == "bench" else "numpy"
     try:
-        return args.func(args)
+        with kernels.using(impl):
+            return args.func(args)
     except LqhError as exc:
         print(f"lqh: error: {exc}", file=sys.stderr)
         return 2

@@ -120,6 +120,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     import lqh
     from .shapes import blob
+    from .solvers.local import warm_up
+    warm_up()                      # load (or compile) the solver kernels before anything is timed
     work = []
     for path in args.meshes:
         m = lqh.read_mesh(path)

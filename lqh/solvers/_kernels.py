@@ -136,16 +136,23 @@ def bordered_rhs(nb, k, pos, rhs):
 
 @njit(**_JIT)
 def sub_KT(top, rows, cj, vals, z):
-    """``top -= K_J^T z`` in place."""
+    """``top -= K_J^T z`` in place (the product summed first, as numpy's bincount does, so both
+    implementations give the same bits)."""
+    acc = np.zeros(top.shape[0])
     for e in range(rows.shape[0]):
-        top[cj[e]] -= vals[e] * z[rows[e]]
+        acc[cj[e]] += vals[e] * z[rows[e]]
+    for j in range(top.shape[0]):
+        top[j] -= acc[j]
 
 
 @njit(**_JIT)
 def sub_K(r, rows, cj, vals, y):
-    """``r -= K_J y`` in place."""
+    """``r -= K_J y`` in place (summed first, like :func:`sub_KT`)."""
+    acc = np.zeros(r.shape[0])
     for e in range(rows.shape[0]):
-        r[rows[e]] -= vals[e] * y[cj[e]]
+        acc[rows[e]] += vals[e] * y[cj[e]]
+    for i in range(r.shape[0]):
+        r[i] -= acc[i]
 
 
 @njit(**_JIT)

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from . import _kernels as K
+from .kernels import K
 from .base import splu_spd
 from .local import _gather, _positions, _submatrix
 

@@ -67,7 +67,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs
 
-from . import _kernels as K
+from .kernels import K
 from .base import Outcome, splu_spd
 
 # Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh.

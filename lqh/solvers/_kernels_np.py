@@ -1,0 +1,141 @@
+"""numpy versions of the kernels in :mod:`lqh.solvers._kernels`, with the same meaning.
+
+Short-lived processes (the one-shot ``lqh field|deform|merge|figures``
+commands) use these: loading numba and its cached kernels costs ~1.5 s per
+process, more than it saves over a solve or two. They are also the
+reference the compiled kernels are tested against (tests/test_kernels.py).
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def _positions(keys, items):
+    if len(keys) == 0:
+        return np.full(len(items), -1, dtype=np.int64)
+    pos = np.searchsorted(keys, items)
+    pos[pos == len(keys)] = 0
+    return np.where(keys[pos] == items, pos, -1).astype(np.int64)
+
+
+def locate(W, core, S):
+    pos = _positions(W, S)
+    return pos, bool(np.all(pos >= 0) and np.all(core[pos]))
+
+
+def positions_sorted(keys, items):
+    return _positions(keys, items)
+
+
+def split_sets(B, S):
+    pos = _positions(B, S)
+    hit = pos >= 0
+    present = np.zeros(len(B), dtype=bool)
+    present[pos[hit]] = True
+    return pos, S[~hit].astype(np.int64), B[~present].astype(np.int64)
+
+
+def columns_of(keys, cols, items):
+    pos = _positions(keys, items)
+    return np.where(pos >= 0, cols[pos] if len(keys) else -1, -1).astype(np.int64)
+
+
+def select_columns(Kr, Kc, Kv, J, ncol):
+    loc = np.full(ncol, -1, dtype=np.int64)
+    loc[J] = np.arange(len(J))
+    sel = loc[Kc] >= 0
+    return Kr[sel], loc[Kc[sel]], Kv[sel]
+
+
+def bordered_rhs(nb, k, pos, rhs):
+    hit = pos >= 0
+    rB = np.zeros(nb)
+    rB[pos[hit]] = rhs[hit]
+    top = np.zeros(k)
+    miss = rhs[~hit]
+    top[:len(miss)] = miss
+    return rB, top
+
+
+def sub_KT(top, rows, cj, vals, z):
+    top -= np.bincount(cj, weights=vals * z[rows], minlength=len(top))
+
+
+def sub_K(r, rows, cj, vals, y):
+    r -= np.bincount(rows, weights=vals * y[cj], minlength=len(r))
+
+
+def bordered_x(pos, xB, yv):
+    hit = pos >= 0
+    x = np.empty(len(pos))
+    x[hit] = xB[pos[hit]]
+    x[~hit] = yv[:int(np.count_nonzero(~hit))]
+    return x
+
+
+def _csr(indptr, indices, data):
+    m = len(indptr) - 1
+    return sp.csr_matrix((data, indices, indptr), shape=(m, m))
+
+
+def matvec(indptr, indices, data, u):
+    return _csr(indptr, indices, data) @ u
+
+
+def evaluate(indptr, indices, data, uC, Sl, x, s, lw, w, free, thr):
+    m = len(uC)
+    uW = uC.copy()
+    uW[Sl] = x
+    y = _csr(indptr, indices, data) @ uW
+    quad = float(np.dot(uW, y))
+    l1 = float(np.dot(w[Sl], np.abs(x)))
+    inS = np.zeros(m, dtype=bool)
+    inS[Sl] = True
+    off = free & ~inS
+    viol = np.zeros(m)
+    viol[off] = np.maximum(np.abs(2.0 * y[off]) - lw[off], 0.0) / lw[off]
+    wrong = np.sign(x) != s
+    return uW, y, quad, l1, viol, wrong, np.flatnonzero(viol > thr)
+
+
+def path_events(indptr, indices, data, u0, u1, Sl, S, s, x, x1, W, w, free, lam, lam1, thr):
+    Q = _csr(indptr, indices, data)
+    m = len(u0)
+    u0[Sl] = x
+    u1[Sl] = x1
+    g0, g1 = 2.0 * (Q @ u0), 2.0 * (Q @ u1)
+    lv = np.flatnonzero(np.sign(x1) != s) if len(S) else np.zeros(0, dtype=np.int64)
+    t_leave = x[lv] / (x[lv] - x1[lv])
+    inS = np.zeros(m, dtype=bool)
+    inS[Sl] = True
+    la, lb = lam * w, lam1 * w
+    off = np.flatnonzero(free & ~inS & (np.abs(g1) - lb > thr * lb))
+    a, b, la, lb = g0[off], g1[off], la[off], lb[off]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up = (la - a) / ((b - a) - (lb - la))
+        dn = (-la - a) / ((b - a) + (lb - la))
+    up = np.where((up >= 0) & (up <= 1) & (b > 0), up, np.inf)
+    dn = np.where((dn >= 0) & (dn <= 1) & (b < 0), dn, np.inf)
+    t_enter = np.minimum(up, dn)
+    t_enter = np.where(np.isfinite(t_enter), t_enter, 1.0)
+    times = np.concatenate([t_leave, t_enter])
+    verts = np.concatenate([S[lv], W[off]]).astype(np.int64)
+    signs = np.concatenate([np.zeros(len(lv)), np.where(up <= dn, -1.0, 1.0)])
+    return times, verts, signs
+
+
+def merge_signed(S, s, keep, flip, Wn, sn):
+    out = np.concatenate([S[keep], Wn]).astype(np.int64)
+    so = np.concatenate([np.where(flip, -s, s)[keep], sn])
+    order = np.argsort(out, kind="stable")
+    return out[order], so[order]
+
+
+def group_hessian(indptr, indices, data, V, c, N):
+    out = 2.0 * (_csr(indptr, indices, data) @ V)
+    return out + c[:, None] * (V - N * np.einsum("ij,ij->i", N, V)[:, None])
+
+
+def warm_up():
+    """Nothing to compile."""

@@ -1,0 +1,183 @@
+"""The compiled (numba) solver kernels against their numpy versions, and the choice between them."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import lqh
+from lqh.energy import build_energy, kkt_residual
+from lqh.solvers import _kernels as JIT
+from lqh.solvers import _kernels_np as NP
+from lqh.solvers import kernels
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def sorted_set(rng, hi, size):
+    return np.sort(rng.choice(hi, size=min(size, hi), replace=False)).astype(np.int64)
+
+
+def same(a, b):
+    if isinstance(a, tuple):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            same(x, y)
+    elif isinstance(a, np.ndarray):
+        assert a.shape == b.shape and a.dtype.kind == np.asarray(b).dtype.kind
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-13)
+    else:
+        assert a == pytest.approx(b, rel=1e-13, abs=1e-13)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_set_kernels_match_numpy(seed):
+    rng = np.random.default_rng(seed)
+    W = sorted_set(rng, 300, 120)
+    core = rng.random(len(W)) < 0.8
+    for S in (sorted_set(rng, 300, 40), W[rng.random(len(W)) < 0.5], np.zeros(0, dtype=np.int64)):
+        same(JIT.locate(W, core, S), NP.locate(W, core, S))
+        same(JIT.positions_sorted(W, S), NP.positions_sorted(W, S))
+        B = sorted_set(rng, 300, 50)
+        same(JIT.split_sets(B, S), NP.split_sets(B, S))
+        cols = rng.permutation(len(B)).astype(np.int64)
+        same(JIT.columns_of(B, cols, S), NP.columns_of(B, cols, S))
+        keep = rng.random(len(S)) < 0.7
+        flip = rng.random(len(S)) < 0.2
+        s = rng.choice([-1.0, 1.0], len(S))
+        Wn = np.setdiff1d(sorted_set(rng, 300, 15), S).astype(np.int64)
+        sn = rng.choice([-1.0, 1.0], len(Wn))
+        same(JIT.merge_signed(S, s, keep, flip, Wn, sn), NP.merge_signed(S, s, keep, flip, Wn, sn))
+
+
+def window_problem(seed, m=80):
+    """A symmetric sparse window matrix (CSR arrays) and an iterate on it."""
+    import scipy.sparse as sp
+    rng = np.random.default_rng(seed)
+    A = sp.random(m, m, density=0.06, random_state=seed, format="csr")
+    A = (A + A.T + sp.identity(m) * 4.0).tocsr()
+    A.sort_indices()
+    Sl = sorted_set(rng, m, 30)
+    return (A.indptr, A.indices, A.data), rng, Sl
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_bordered_and_window_kernels_match_numpy(seed):
+    Q, rng, Sl = window_problem(seed)
+    m = len(Q[0]) - 1
+    u = rng.standard_normal(m)
+    same(JIT.matvec(*Q, u), NP.matvec(*Q, u))
+    x = rng.standard_normal(len(Sl))
+    s = np.where(rng.random(len(Sl)) < 0.8, np.sign(x), -np.sign(x))
+    uC = np.where(rng.random(m) < 0.05, 1.0, 0.0)
+    lw = rng.random(m) + 0.5
+    w = rng.random(m) + 0.5
+    free = rng.random(m) < 0.9
+    same(JIT.evaluate(*Q, uC, Sl, x, s, lw, w, free, 1e-9), NP.evaluate(*Q, uC, Sl, x, s, lw, w, free, 1e-9))
+    x1 = x + 0.3 * rng.standard_normal(len(Sl))
+    Wv = np.arange(m, dtype=np.int64) * 3
+    args = (Sl, Wv[Sl], s, x, x1, Wv, w, free, 0.05, 0.055, 1e-9)
+    same(JIT.path_events(*Q, uC.copy(), uC.copy(), *args), NP.path_events(*Q, uC.copy(), uC.copy(), *args))
+    # the bordered-solve bookkeeping
+    pos = np.where(rng.random(len(Sl)) < 0.7, rng.permutation(len(Sl)), -1).astype(np.int64)
+    rhs = rng.standard_normal(len(Sl))
+    k = int((pos < 0).sum()) + 3
+    rB, top = JIT.bordered_rhs(len(Sl), k, pos, rhs)
+    same((rB, top), NP.bordered_rhs(len(Sl), k, pos, rhs))
+    rows = rng.integers(0, len(Sl), 40)
+    cj = np.sort(rng.integers(0, k, 40))
+    vals = rng.standard_normal(40)
+    z = rng.standard_normal(len(Sl))
+    t1, t2 = top.copy(), top.copy()
+    JIT.sub_KT(t1, rows, cj, vals, z)
+    NP.sub_KT(t2, rows, cj, vals, z)
+    same(t1, t2)
+    r1, r2 = rB.copy(), rB.copy()
+    JIT.sub_K(r1, rows, cj, vals, t1)
+    NP.sub_K(r2, rows, cj, vals, t1)
+    same(r1, r2)
+    same(JIT.bordered_x(pos, r1, t1), NP.bordered_x(pos, r1, t1))
+    Kc = np.sort(rng.integers(0, 12, 50))
+    J = rng.permutation(12)[:5].astype(np.int64)
+    Kr = rng.integers(0, 30, 50)
+    Kv = rng.standard_normal(50)
+    same(JIT.select_columns(Kr, Kc, Kv, J, 12), NP.select_columns(Kr, Kc, Kv, J, 12))
+    V = rng.standard_normal((m, 3))
+    N = rng.standard_normal((m, 3))
+    N /= np.linalg.norm(N, axis=1)[:, None]
+    c = rng.random(m)
+    same(JIT.group_hessian(*Q, V, c, N), NP.group_hessian(*Q, V, c, N))
+
+
+def solve_sequence():
+    V, F = lqh.icosphere(4)
+    E = build_energy(V, F)
+    field = lqh.LocalizedField(V, F, E=E)
+    out = []
+    for p, lam in ((1.0, 3e3), (1.05, 3e3), (1.05, 3.3e3), (1.0, 600.0)):   # cold, warm dp, warm dlam, cold
+        r = field.solve([0, 9], [p, -0.4 * p], lam, fixed=[300])
+        out.append((r, lam))
+    return E, out
+
+
+def test_both_implementations_solve_the_same_fields_and_certify():
+    results = {}
+    try:
+        for name in ("numpy", "numba"):
+            kernels.use(name)
+            results[name] = solve_sequence()
+    finally:
+        kernels.use("numba")
+    (E, a), (_, b) = results["numpy"], results["numba"]
+    for (ra, lam), (rb, _) in zip(a, b):
+        assert ra.status == rb.status == "solved"
+        assert np.array_equal(np.sort(ra.support), np.sort(rb.support))
+        # the same arithmetic in the same order: the same bits (the CLI, on numpy, and the library agree)
+        np.testing.assert_array_equal(ra.u, rb.u)
+        for r in (ra, rb):                      # the whole-mesh certificate, recomputed here
+            free = np.setdiff1d(np.arange(E.n), [0, 9, 300])
+            assert kkt_residual(E.Q, E.w, lam, r.u, free) <= 1e-6
+
+
+def run(code, env=None):
+    e = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    e.pop("LQH_JIT", None)
+    e.update(env or {})
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=e, cwd=ROOT,
+                          timeout=300)
+
+
+def test_importing_lqh_and_one_shot_commands_do_not_load_numba(tmp_path):
+    out = tmp_path / "out.obj"
+    code = ("import sys, lqh; print('numba' in sys.modules);"
+            "from lqh.cli import main;"
+            f"rc = main(['deform', 'assets/blob.obj', '--handle', '0', '--offset', '0.05', '0', '0', '-o', r'{out}']);"
+            "print(rc, 'numba' in sys.modules)")
+    p = run(code)
+    assert p.returncode == 0, p.stderr
+    toks = p.stdout.split()                     # the command prints its summary in between
+    assert toks[0] == "False" and toks[-2:] == ["0", "False"]
+    assert out.exists()
+    # the library's default, and LQH_JIT=0 overriding it
+    code = ("import sys, lqh; V, F = lqh.icosphere(2); lqh.LocalizedField(V, F).solve([0], [1.0], 300.0);"
+            "print('numba' in sys.modules)")
+    assert run(code).stdout.split() == ["True"]
+    assert run(code, {"LQH_JIT": "0"}).stdout.split() == ["False"]
+
+
+@pytest.mark.skipif("LQH_JIT" in os.environ, reason="LQH_JIT overrides the choice")
+def test_the_cli_choice_does_not_outlive_the_command(tmp_path, monkeypatch):
+    from lqh.cli import main
+    monkeypatch.chdir(ROOT)
+    seen = []
+    real = kernels.use
+
+    def spy(name):
+        seen.append(name)
+        real(name)
+    monkeypatch.setattr(kernels, "use", spy)
+    assert kernels.chosen() == "numba"
+    assert main(["deform", "assets/blob.obj", "--handle", "0", "--offset", "0.05", "0", "0",
+                 "-o", str(tmp_path / "o.obj")]) == 0
+    assert seen == ["numpy", "numba"] and kernels.chosen() == "numba"
