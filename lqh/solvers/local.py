@@ -733,6 +733,94 @@ class LocalBackend:
         return S[keep], np.sign(xt[keep]), xt[keep], tbest
 
 
+class _SchurLU:
+    """LU of the Schur block ``H = M[J, J]`` for the border columns J, itself kept by bordering.
+
+    Consecutive PDAS iterations change J by a few columns (k ~ 60-200). Instead
+    of a fresh dense LU each time (0.2 ms at k = 140, 12 of them per drag
+    step), the LU of an earlier ``H0 = M[J0, J0]`` serves ``J = J0 - R + N``
+    through the bordered system ``[[H0, M[J0, N], E_R], [M[N, J0], M[N, N], 0],
+    [E_R^T, 0, 0]]`` (the multipliers of ``E_R`` free the rows of the removed
+    columns, whose values are held at 0). The columns ``H0^-1 M[J0, j]`` and
+    ``H0^-1 e_r`` are cached, so a new J costs LAPACK solves for its new border
+    columns only and a tiny LU. A fresh LU replaces H0 when the border passes a
+    quarter of it.
+    """
+
+    def __init__(self):
+        self.J0 = None
+
+    def set(self, M, J):
+        """Prepare ``M[J, J] y = t`` solves; False when the block is singular."""
+        if self.J0 is not None and len(self.J0) >= 16:
+            k0 = len(self.J0)
+            loc = np.full(len(M), -1, dtype=np.int64)
+            loc[self.J0] = np.arange(k0)
+            p = loc[J]
+            new = p < 0
+            kept = np.zeros(k0, dtype=bool)
+            kept[p[~new]] = True
+            R = np.flatnonzero(~kept)
+            N = J[new]
+            b = len(N) + len(R)
+            if b <= k0 // 4:
+                if b == 0:
+                    self._border = (p, new, None)
+                    return True
+                zc = self._zcols
+                keys = [("n", int(j)) for j in N] + [("r", int(r)) for r in R]
+                miss = [key for key in keys if key not in zc]
+                if miss:
+                    Km = np.zeros((k0, len(miss)), order="F")
+                    for i, (kind, v) in enumerate(miss):
+                        if kind == "n":
+                            Km[:, i] = M[self.J0, v]
+                        else:
+                            Km[v, i] = 1.0
+                    Zm = _dgetrs(self._lu, self._piv, Km)[0]
+                    for i, key in enumerate(miss):
+                        zc[key] = Zm[:, i].copy()
+                Zb = np.column_stack([zc[key] for key in keys])
+                MN0 = M[np.ix_(N, self.J0)]
+                nN = len(N)
+                Sb = np.empty((b, b))                    # T_b - K_b^T H0^-1 K_b
+                Sb[:nN] = -(MN0 @ Zb)
+                Sb[nN:] = -Zb[R]
+                Sb[:nN, :nN] += M[np.ix_(N, N)]
+                lub, pivb, info = _dgetrf(Sb, overwrite_a=True)
+                if info == 0:
+                    self._border = (p, new, (MN0, R, Zb, lub, pivb))
+                    return True
+        lu, piv, info = _dgetrf(M[np.ix_(J, J)])        # LAPACK directly: scipy's wrappers cost
+        if info != 0:                                    # ~5-10 us a call more
+            self.J0 = None
+            return False
+        self.J0, self._lu, self._piv = J.copy(), lu, piv
+        self._zcols = {}
+        self._border = None
+        return True
+
+    def solve(self, t):
+        if self._border is None:
+            return _dgetrs(self._lu, self._piv, t)[0]
+        p, new, extra = self._border
+        t0 = np.zeros(len(self.J0))
+        t0[p[~new]] = t[~new]
+        z = _dgetrs(self._lu, self._piv, t0)[0]
+        y = np.empty(len(t))
+        if extra is None:
+            y[~new] = z[p[~new]]
+            return y
+        MN0, R, Zb, lub, pivb = extra
+        nN = len(MN0)
+        rhs = np.concatenate([t[new] - MN0 @ z, -z[R]])
+        w = _dgetrs(lub, pivb, rhs)[0]
+        y0 = z - Zb @ w
+        y[~new] = y0[p[~new]]
+        y[new] = w[:nN]
+        return y
+
+
 class _Base:
     """Sparse LU of ``Q_BB`` for a base set B, serving nearby sets through a bordered system.
 
@@ -770,6 +858,7 @@ class _Base:
         self.Kv = [np.zeros(0)]
         self._Kall = None
         self._jkey = None
+        self._schur = _SchurLU()
         self.last_bordered = False
 
     def _K_entries(self):
@@ -865,11 +954,8 @@ class _Base:
         J = np.concatenate([self._columns(Q, A, True, colA), self._columns(Q, D, False, colD)])
         jkey = J.tobytes()
         if jkey != self._jkey:
-            # LAPACK directly: scipy's lu_factor/lu_solve wrappers cost ~5-10 us a call more
-            lu, piv, info = _dgetrf(self.M[np.ix_(J, J)], overwrite_a=True)
-            if info != 0:
+            if not self._schur.set(self.M, J):
                 return None                   # a singular border: a fresh factor of Q_SS instead
-            self._hlu = (lu, piv)
             # K entries of the columns J, with their position in J
             self._kj = K.select_columns(*self._K_entries(), J, self.ncol)
             self._jkey = jkey
@@ -877,6 +963,6 @@ class _Base:
         rB, top = K.bordered_rhs(nb, k, pos, rhs)        # [r_B with zeros at D], [r_A; 0]
         zb = self.lu.solve(rB)
         K.sub_KT(top, rows, cj, vals, zb)
-        yv = _dgetrs(*self._hlu, top)[0]
+        yv = self._schur.solve(top)
         K.sub_K(rB, rows, cj, vals, yv)
         return K.bordered_x(pos, self.lu.solve(rB), yv)
