@@ -859,6 +859,7 @@ class _Base:
         self._Kall = None
         self._jkey = None
         self._schur = _SchurLU()
+        self._zref = None                          # (r_B, Q_BB^-1 r_B) of the last full solve
         self.last_bordered = False
 
     def _K_entries(self):
@@ -937,6 +938,32 @@ class _Base:
             idx[miss] = self._column_of(verts[miss])
         return idx
 
+    def _top_from_reference(self, rB, top, J):
+        """``top -= K_J^T Q_BB^-1 rB`` without a triangular solve, when rB is the reference's but at a few vertices.
+
+        Within a PDAS run (fixed p and lam) the right-hand side on B changes
+        only where vertices were dropped (zeroed) or came back, and those all
+        have cached columns: with ``delta = rB - rB_ref``, ``K_J^T Q_BB^-1 rB
+        = K_J^T z_ref - M[J, cols(delta)] delta`` (a dropped vertex's column of
+        M is ``-K^T Q_BB^-1 e_i``). That saves one of the two triangular solves
+        of each PDAS iteration after a run's first. Returns False when it does not apply.
+        """
+        ref = self._zref
+        if ref is None:
+            return False
+        rB0, z0 = ref
+        diff = np.flatnonzero(rB != rB0)
+        if len(diff) > 64:
+            return False
+        cols = self._column_of(self.B[diff])
+        if np.any(cols < 0):
+            return False
+        rows, cj, vals = self._kj
+        K.sub_KT(top, rows, cj, vals, z0)
+        if len(diff):
+            top += self.M[np.ix_(J, cols)] @ (rB[diff] - rB0[diff])
+        return True
+
     def solve(self, Q, S, rhs, max_border):
         """``Q_SS x = rhs`` for sorted S, or None when S is too far from B."""
         nb = self.nb
@@ -961,8 +988,10 @@ class _Base:
             self._jkey = jkey
         rows, cj, vals = self._kj
         rB, top = K.bordered_rhs(nb, k, pos, rhs)        # [r_B with zeros at D], [r_A; 0]
-        zb = self.lu.solve(rB)
-        K.sub_KT(top, rows, cj, vals, zb)
+        if not self._top_from_reference(rB, top, J):
+            zb = self.lu.solve(rB)
+            K.sub_KT(top, rows, cj, vals, zb)
+            self._zref = (rB.copy(), zb)
         yv = self._schur.solve(top)
         K.sub_K(rB, rows, cj, vals, yv)
         return K.bordered_x(pos, self.lu.solve(rB), yv)
