@@ -103,6 +103,9 @@ def test_bordered_and_window_kernels_match_numpy(seed):
     Kr = rng.integers(0, 30, 50)
     Kv = rng.standard_normal(50)
     same(JIT.select_columns(Kr, Kc, Kv, J, 12), NP.select_columns(Kr, Kc, Kv, J, 12))
+    for ncols in (1, 4):
+        Z = rng.standard_normal((30, ncols))
+        np.testing.assert_array_equal(JIT.kt_times(Kr, Kc, Kv, Z, 14), NP.kt_times(Kr, Kc, Kv, Z, 14))
     V = rng.standard_normal((m, 3))
     N = rng.standard_normal((m, 3))
     N /= np.linalg.norm(N, axis=1)[:, None]

@@ -301,6 +301,16 @@ def merge_signed(S, s, keep, flip, Wn, sn):
 
 
 @njit(**_JIT)
+def kt_times(Kr, Kc, Kv, Z, n1):
+    """``K^T Z`` for K given by its entries (B position, column, value), columns 0..n1-1."""
+    G = np.zeros((n1, Z.shape[1]))
+    for e in range(Kr.shape[0]):
+        for j in range(Z.shape[1]):
+            G[Kc[e], j] += Kv[e] * Z[Kr[e], j]
+    return G
+
+
+@njit(**_JIT)
 def group_hessian(indptr, indices, data, V, c, N):
     """``(2 Q_SS (x) I + blockdiag(c_i (I - n_i n_i^T))) V`` for V of shape (k, D), vertex-major."""
     k, D = V.shape
@@ -338,5 +348,6 @@ def warm_up():
              np.ones(4), core, 1e-9)
     path_events(indptr, indices, np.ones(4), np.zeros(4), np.zeros(4), pos.clip(0), S, np.ones(3), np.ones(3),
                 -np.ones(3), np.arange(4, dtype=np.int64), np.ones(4), core, 1.0, 2.0, 1e-9)
+    kt_times(e, e, np.ones(1), np.ones((3, 2)), 2)
     group_hessian(indptr, indices, np.ones(4), np.ones((4, 3)), np.ones(4), np.ones((4, 3)))
     merge_signed(S, np.ones(3), np.ones(3, dtype=bool), np.zeros(3, dtype=bool), A, np.ones(len(A)))

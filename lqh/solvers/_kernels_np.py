@@ -132,6 +132,13 @@ def merge_signed(S, s, keep, flip, Wn, sn):
     return out[order], so[order]
 
 
+def kt_times(Kr, Kc, Kv, Z, n1):
+    if Z.shape[1] == 1:
+        return np.bincount(Kc, weights=Kv * Z[Kr, 0], minlength=n1)[:, None]
+    indptr = np.searchsorted(Kc, np.arange(n1 + 1))     # the entries are sorted by column
+    return sp.csr_matrix((Kv, Kr, indptr), shape=(n1, Z.shape[0])) @ Z
+
+
 def group_hessian(indptr, indices, data, V, c, N):
     out = 2.0 * (_csr(indptr, indices, data) @ V)
     return out + c[:, None] * (V - N * np.einsum("ij,ij->i", N, V)[:, None])

@@ -887,15 +887,9 @@ class _Base:
         self.Kv.append(vals)
         self._Kall = None
         n1 = n0 + k
-        # G[:, new] = K^T Z_new for every column, old and new. The K entries are sorted by
-        # column, so K^T is a CSR matrix as it stands (scipy's COO route and hstack cost
-        # ~0.3 ms a call, against ~0.03 ms for this); one column is a bincount.
-        Kr, Kc, Kv = self._K_entries()
-        if k == 1:
-            Gnew = np.bincount(Kc, weights=Kv * Znew[Kr, 0], minlength=n1)[:, None]
-        else:
-            indptr = np.searchsorted(Kc, np.arange(n1 + 1))
-            Gnew = sp.csr_matrix((Kv, Kr, indptr), shape=(n1, nb)) @ Znew
+        # G[:, new] = K^T Z_new for every column, old and new (scipy's sparse constructors
+        # cost 0.1-0.3 ms a call here)
+        Gnew = K.kt_times(*self._K_entries(), np.ascontiguousarray(Znew), n1)
         if n1 > len(self._Mbuf):                   # grown by doubling, up to max_columns
             size = max(n1, min(max(2 * n1, 128), self.max_columns))
             buf = np.zeros((size, size))
