@@ -576,7 +576,7 @@ class App:
         if self.loading is not None:
             psim.TextUnformatted(f"loading {self.loading[2]} ...")
         if self.worker.setting_up:
-            psim.TextUnformatted("setting up the operators ...")
+            psim.TextUnformatted("setting up the operators and the solver ...")
         elif self.solving:
             busy = self.worker.busy_seconds()
             # a large region can take seconds: show that the solve is alive
@@ -689,10 +689,11 @@ class App:
         self.frame_times.append(time.perf_counter() - t0)
         if len(self.frame_times) > 10000:
             del self.frame_times[:5000]
-        if not self.worker.idle:
+        if not self.worker.idle or self.worker.setting_up:
             # polyscope's frame loop holds the GIL outside this callback, so the solver thread
             # runs only when the callback lets it: without this pause a solve in a real window
-            # took 15x its headless time (18 s against 1.2 s on the blob)
+            # took 15x its headless time (18 s against 1.2 s on the blob), and the first
+            # compilation of the solver's kernels at start-up over 45 s instead of ~5 s
             time.sleep(YIELD_SECONDS)
 
     # -- scripted runs -------------------------------------------------
