@@ -266,3 +266,29 @@ def test_warm_path_budget_and_large_jumps_still_exact():
         res = field.solve([5], [p], lam)
         assert res.status == "solved" and res.solver == "local", res.message
         assert_matches_reference(field.problem([5], [p], lam), res.u)
+
+
+def test_the_same_problem_again_returns_the_certified_optimum_without_a_solve():
+    from lqh.solvers import local
+    V, F = lqh.icosphere(4)
+    field = lqh.LocalizedField(V, F)
+    first = field.solve([0, 9], [1.0, -0.3], 3e3, fixed=[300])
+    calls = []
+    real = local._Base.solve
+
+    def counting(self, *args):
+        calls.append(1)
+        return real(self, *args)
+    local._Base.solve = counting
+    try:
+        again = field.solve([0, 9], [1.0, -0.3], 3e3, fixed=[300])
+        assert not calls and again.iterations == 0
+        np.testing.assert_array_equal(again.u, first.u)
+        assert again.status == "solved" and again.kkt_residual == first.kkt_residual
+        # a tighter tolerance, or any other change, is solved
+        field.solve([0, 9], [1.0, -0.3], 3e3, fixed=[300], tol=1e-9)
+        assert calls
+    finally:
+        local._Base.solve = real
+    free = np.setdiff1d(np.arange(len(V)), [0, 9, 300])
+    assert kkt_residual(field.E.Q, field.E.w, 3e3, again.u, free) <= 1e-6

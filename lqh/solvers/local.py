@@ -412,6 +412,15 @@ class LocalBackend:
         warm = self._warm
         self._warm = None
         self.path_steps = 0
+        if warm is not None and lam == warm[4] and prob.tol >= warm[5] and np.array_equal(p, warm[3]):
+            # the last solve's problem again (a coordinate a paper-mode drag did not change, say):
+            # its certified optimum, without a solve
+            self._warm = warm
+            S, x, kkt, energy = warm[0], warm[2], warm[6], warm[7]
+            u = np.zeros(prob.n)
+            u[C] = p
+            u[S] = x
+            return Outcome(u, 0, "solved", "", kkt=kkt, objective=energy, support=_merge(S, nzC))
         if warm is not None:
             p0, lam0 = warm[3], warm[4]
             scale = max(float(np.abs(p0).max(initial=0.0)), float(np.abs(p).max(initial=0.0)), 1e-300)
@@ -430,7 +439,7 @@ class LocalBackend:
         if r.status != "solved":
             return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact)
         u[r.S] = r.x
-        self._warm = (r.S, r.s, r.x, p.copy(), lam)
+        self._warm = (r.S, r.s, r.x, p.copy(), lam, prob.tol, r.kkt, r.energy)
         return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact, kkt=r.kkt,
                        objective=r.energy, support=_merge(r.S, nzC))
 
@@ -455,7 +464,7 @@ class LocalBackend:
         is certified; if the path stalls, the full method (PDAS, then
         feature-sign search) takes over from the last optimum reached.
         """
-        S, s, x, p0, lam0 = warm
+        S, s, x, p0, lam0 = warm[:5]
         p1, lam1 = prob.p, prob.lam
         dp, dlam = p1 - p0, lam1 - lam0
         t, tt, it, nfact = 0.0, 0.0, 0, 0
