@@ -63,6 +63,28 @@ def window_problem(seed, m=80):
 
 
 @pytest.mark.parametrize("seed", range(4))
+def test_submatrix_and_dilate_match_numpy_on_a_mesh(seed):
+    V, F = lqh.icosphere(3)
+    Q = build_energy(V, F).Q
+    rng = np.random.default_rng(seed)
+    S = sorted_set(rng, len(V), 60 + 40 * seed)
+    pm = np.full(len(V), -1, dtype=np.int32)
+    for a, b in zip(JIT.submatrix(Q.indptr, Q.indices, Q.data, S, pm), NP.submatrix(Q.indptr, Q.indices, Q.data, S, pm)):
+        assert a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)
+    for rings in (1, 3):
+        np.testing.assert_array_equal(JIT.dilate(Q.indptr, Q.indices, S, rings, pm),
+                                      NP.dilate(Q.indptr, Q.indices, S, rings, pm))
+    assert np.all(pm == -1)                     # the scratch map is left clean
+    # against scipy's own indexing
+    ptr, idx, val, core = JIT.submatrix(Q.indptr, Q.indices, Q.data, S, pm)
+    import scipy.sparse as sp
+    A = sp.csr_matrix((val, idx, ptr), shape=(len(S), len(S)))
+    assert (A != Q[S][:, S]).nnz == 0
+    np.testing.assert_array_equal(core, np.asarray((Q[S] != 0).sum(axis=1)).ravel() == np.diff(ptr))
+
+
+@pytest.mark.parametrize("seed", range(4))
 def test_bordered_and_window_kernels_match_numpy(seed):
     Q, rng, Sl = window_problem(seed)
     m = len(Q[0]) - 1

@@ -301,6 +301,94 @@ def merge_signed(S, s, keep, flip, Wn, sn):
 
 
 @njit(**_JIT)
+def _lower_bound(a, v):
+    lo, hi = 0, a.shape[0]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if a[mid] < v:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(**_JIT)
+def submatrix(indptr, indices, data, S, posmap):
+    """``Q[S][:, S]`` for sorted S as CSR arrays in S's numbering (columns in Q's order), and
+    the core mask: ``core[i]`` when row ``S[i]`` has all its entries inside S.
+
+    ``posmap`` is an int32 array over all vertices holding -1; it is used as a
+    scratch position map and left holding -1 again (O(|S| + nnz), never O(n)).
+    """
+    m = S.shape[0]
+    total = 0
+    for i in range(m):
+        posmap[S[i]] = i
+        total += indptr[S[i] + 1] - indptr[S[i]]
+    out_ptr = np.empty(m + 1, np.int32)
+    out_idx = np.empty(total, np.int32)
+    out_val = np.empty(total)
+    core = np.empty(m, np.bool_)
+    c = 0
+    out_ptr[0] = 0
+    for i in range(m):
+        r = S[i]
+        inside = True
+        for e in range(indptr[r], indptr[r + 1]):
+            pos = posmap[indices[e]]
+            if pos >= 0:
+                out_idx[c] = pos
+                out_val[c] = data[e]
+                c += 1
+            else:
+                inside = False
+        core[i] = inside
+        out_ptr[i + 1] = c
+    for i in range(m):
+        posmap[S[i]] = -1
+    return out_ptr, out_idx[:c].copy(), out_val[:c].copy(), core
+
+
+@njit(**_JIT)
+def dilate(indptr, indices, seeds, rings, posmap):
+    """Sorted unique ``seeds`` grown by ``rings`` rings of the matrix pattern (sorted, unique).
+    ``posmap`` as in :func:`submatrix` (marks the vertices reached, then cleared)."""
+    cur = seeds.copy()
+    for i in range(cur.shape[0]):
+        posmap[cur[i]] = 0
+    front = cur
+    grown = [cur]
+    for _ in range(rings):
+        total = 0
+        for i in range(front.shape[0]):
+            total += indptr[front[i] + 1] - indptr[front[i]]
+        nxt = np.empty(total, np.int64)
+        c = 0
+        for i in range(front.shape[0]):
+            for e in range(indptr[front[i]], indptr[front[i] + 1]):
+                j = indices[e]
+                if posmap[j] < 0:
+                    posmap[j] = 0
+                    nxt[c] = j
+                    c += 1
+        if c == 0:
+            break
+        front = nxt[:c]
+        grown.append(front)
+    total = 0
+    for part in grown:
+        total += part.shape[0]
+    out = np.empty(total, np.int64)
+    c = 0
+    for part in grown:
+        for i in range(part.shape[0]):
+            out[c] = part[i]
+            posmap[part[i]] = -1
+            c += 1
+    return np.sort(out)
+
+
+@njit(**_JIT)
 def kt_times(Kr, Kc, Kv, Z, n1):
     """``K^T Z`` for K given by its entries (B position, column, value), columns 0..n1-1."""
     G = np.zeros((n1, Z.shape[1]))
@@ -349,5 +437,8 @@ def warm_up():
     path_events(indptr, indices, np.ones(4), np.zeros(4), np.zeros(4), pos.clip(0), S, np.ones(3), np.ones(3),
                 -np.ones(3), np.arange(4, dtype=np.int64), np.ones(4), core, 1.0, 2.0, 1e-9)
     kt_times(e, e, np.ones(1), np.ones((3, 2)), 2)
+    pm = np.full(4, -1, dtype=np.int32)
+    submatrix(indptr, indices, np.ones(4), S, pm)
+    dilate(indptr, indices, S, 2, pm)
     group_hessian(indptr, indices, np.ones(4), np.ones((4, 3)), np.ones(4), np.ones((4, 3)))
     merge_signed(S, np.ones(3), np.ones(3, dtype=bool), np.zeros(3, dtype=bool), A, np.ones(len(A)))

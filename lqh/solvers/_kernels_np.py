@@ -132,6 +132,42 @@ def merge_signed(S, s, keep, flip, Wn, sn):
     return out[order], so[order]
 
 
+def _gather(indptr, indices, data, idx):
+    starts = indptr[idx].astype(np.int64)
+    lens = indptr[idx + 1] - starts
+    total = int(lens.sum())
+    offs = np.repeat(starts - (np.cumsum(lens) - lens), lens) + np.arange(total)
+    rows = np.repeat(np.arange(len(idx)), lens)
+    return rows, indices[offs].astype(np.int64), (data[offs] if data is not None else None)
+
+
+def submatrix(indptr, indices, data, S, posmap):
+    m = len(S)
+    r, c, v = _gather(indptr, indices, data, S)
+    posmap[S] = np.arange(m)
+    lc = posmap[c]
+    posmap[S] = -1
+    keep = lc >= 0
+    inner = np.bincount(r[keep], minlength=m)
+    core = inner == (indptr[S + 1] - indptr[S])
+    out_ptr = np.zeros(m + 1, dtype=np.int64)
+    np.cumsum(inner, out=out_ptr[1:])
+    return out_ptr.astype(np.int32), lc[keep].astype(np.int32), v[keep], core
+
+
+def dilate(indptr, indices, seeds, rings, posmap):
+    cur = np.unique(seeds).astype(np.int64)
+    front = cur
+    for _ in range(rings):
+        _, nb, _ = _gather(indptr, indices, None, front)
+        nb = np.unique(nb)
+        front = nb[_positions(cur, nb) < 0]
+        if not front.size:
+            break
+        cur = np.union1d(cur, front)
+    return cur
+
+
 def kt_times(Kr, Kc, Kv, Z, n1):
     if Z.shape[1] == 1:
         return np.bincount(Kc, weights=Kv * Z[Kr, 0], minlength=n1)[:, None]

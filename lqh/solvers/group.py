@@ -50,7 +50,7 @@ import scipy.sparse as sp
 
 from .kernels import K
 from .base import splu_spd
-from .local import _gather, _positions, _submatrix
+from .local import _gather, _positions, _submatrix, posmap
 
 __all__ = ["GroupOutcome", "GroupSolver", "group_kkt_residual", "group_objective"]
 
@@ -133,10 +133,10 @@ def _pcg(A, M, b, x, rtol, maxiter):
     return None
 
 
-def _blocks(Q, S, C, P):
+def _blocks(Q, S, C, P, pm):
     """``(Q_SS, Q_SC P)`` for sorted ``S``, by gathering rows (scipy's fancy indexing of the
     whole-mesh matrix cost 16% of a rotation drag step). ``Q_SS`` is CSR in S's numbering."""
-    QSS, _ = _submatrix(Q, S)
+    QSS, _ = _submatrix(Q, S, pm)
     r, c, v = _gather(Q.indptr, Q.indices, Q.data, S)
     order = np.argsort(C, kind="stable")
     pos = _positions(C[order], c)
@@ -160,6 +160,7 @@ class GroupSolver:
         self.w = np.asarray(w, dtype=np.float64)
         self.max_newton = max_newton
         self._diag = self.Q.diagonal()
+        self._pm = posmap(self.Q.shape[0])   # scratch of the set kernels, this solver's own
         self.should_stop = None      # optional callable: True means stop (raises lqh.errors.Cancelled)
         self._warm = None            # (key, S, X)
         # Newton steps by CG preconditioned with a scalar (Kronecker) factor, kept while
@@ -303,7 +304,7 @@ class GroupSolver:
     def _unregularised(self, S, C, P):
         if len(S) == 0:
             return np.zeros((0, P.shape[1]))
-        QSS, B = _blocks(self.Q, S, C, P)
+        QSS, B = _blocks(self.Q, S, C, P, self._pm)
         return splu_spd(QSS).solve(-B)
 
     def _minimise_on(self, S, X, C, P, lam, tol, reuse=True):
@@ -316,7 +317,7 @@ class GroupSolver:
                 from ..errors import Cancelled
                 raise Cancelled("the solve was superseded by a newer request")
             if blocks is None or not np.array_equal(blocks[0], S):
-                blocks = (S, *_blocks(self.Q, S, C, P))
+                blocks = (S, *_blocks(self.Q, S, C, P, self._pm))
             QSS, B = blocks[1], blocks[2]
             lw = lam * self.w[S]
             dq = self._diag[S]

@@ -178,36 +178,29 @@ def _merge(sorted_set, few):
     return np.insert(sorted_set, np.searchsorted(sorted_set, extra), extra)
 
 
-def _dilate(Q, seeds, rings):
-    """``seeds`` grown by ``rings`` rings of ``Q``'s pattern (sorted, unique)."""
-    cur = np.unique(seeds)
-    front = cur
-    for _ in range(rings):
-        _, nb, _ = _gather(Q.indptr, Q.indices, None, front)
-        nb = np.unique(nb)
-        front = nb[_positions(cur, nb) < 0]
-        if not front.size:
-            break
-        cur = np.union1d(cur, front)
-    return cur
+def posmap(n):
+    """A position map over n vertices, all -1: the kernels' scratch (O(|S| + nnz) per use).
+
+    Each solver owns one, so that no two threads share it.
+    """
+    return np.full(n, -1, dtype=np.int32)
 
 
-def _submatrix(Q, S):
+def _dilate(Q, seeds, rings, pm):
+    """``seeds`` grown by ``rings`` rings of ``Q``'s pattern (sorted, unique); ``pm`` from :func:`posmap`."""
+    return K.dilate(Q.indptr, Q.indices, np.unique(seeds).astype(np.int64), rings, pm)
+
+
+def _submatrix(Q, S, pm):
     """``Q[S][:, S]`` for sorted ``S``, as CSR in S's numbering, and a core mask.
 
     ``core[i]`` is True when row ``S[i]`` of ``Q`` has all its entries inside S.
     Columns keep Q's order, so products with it add the same terms in the same
-    order as ``Q @ u`` on the whole mesh.
+    order as ``Q @ u`` on the whole mesh. ``pm`` from :func:`posmap`.
     """
     m = len(S)
-    r, c, v = _gather(Q.indptr, Q.indices, Q.data, S)
-    lc = _positions(S, c)
-    keep = lc >= 0
-    inner = np.bincount(r[keep], minlength=m)
-    core = inner == (Q.indptr[S + 1] - Q.indptr[S])
-    indptr = np.zeros(m + 1, dtype=np.int64)
-    np.cumsum(inner, out=indptr[1:])
-    A = sp.csr_matrix((v[keep], lc[keep].astype(np.int32), indptr.astype(np.int32)), shape=(m, m))
+    indptr, indices, data, core = K.submatrix(Q.indptr, Q.indices, Q.data, np.asarray(S, dtype=np.int64), pm)
+    A = sp.csr_matrix((data, indices, indptr), shape=(m, m))
     A.has_sorted_indices = True
     return A, core
 
@@ -230,9 +223,9 @@ def _free_mask(prob):
 class _Window:
     """A neighbourhood ``W`` of the support: local ``Q_WW``, core mask, free mask, weights."""
 
-    def __init__(self, Q, W, is_free, w):
+    def __init__(self, Q, W, is_free, w, pm):
         self.W = W
-        self.Q, self.core = _submatrix(Q, W)
+        self.Q, self.core = _submatrix(Q, W, pm)
         self.free = is_free[W]
         self.w = w[W]
 
@@ -311,6 +304,7 @@ class LocalBackend:
     def _bind(self, prob):
         if self._Q is not prob.Q:
             self._Q = prob.Q
+            self._pm = posmap(prob.Q.shape[0])
             self._key = None
             self._base = None
         if self._key != prob.key:
@@ -325,7 +319,8 @@ class LocalBackend:
         if win is not None and win.contains(S) and win.contains(nzC):
             return win
         seeds = _merge(S, nzC)
-        self._win = _Window(self._Q, _dilate(self._Q, seeds, self.margin), self._is_free, self._wvec)
+        self._win = _Window(self._Q, _dilate(self._Q, seeds, self.margin, self._pm), self._is_free, self._wvec,
+                            self._pm)
         return self._win
 
     def _solve_S(self, S, rhs):
@@ -338,7 +333,7 @@ class LocalBackend:
             x = base.solve(self._Q, S, rhs, self.max_border)
             if x is not None:
                 return x, False, base.last_bordered
-        self._base = base = _Base(self._Q, S)
+        self._base = base = _Base(self._Q, S, self._pm)
         return base.solve(self._Q, S, rhs, self.max_border), True, False
 
     # ----- first guess ------------------------------------------------------------
@@ -851,10 +846,10 @@ class _Base:
     #: against 1.8 us at 61 vertices, 33 ms against 0.37 ms at 4,921).
     max_new_columns = 64
 
-    def __init__(self, Q, B):
+    def __init__(self, Q, B, pm):
         self.B = B
         self.nb = len(B)
-        A, _ = _submatrix(Q, B)
+        A, _ = _submatrix(Q, B, pm)
         self.lu = splu_spd(A.T)        # Q is exactly symmetric: the transpose is A, already CSC
         self.ncol = 0
         self.vid = np.zeros(0, dtype=np.int64)     # column -> vertex
