@@ -84,6 +84,25 @@ def test_submatrix_and_dilate_match_numpy_on_a_mesh(seed):
     np.testing.assert_array_equal(core, np.asarray((Q[S] != 0).sum(axis=1)).ravel() == np.diff(ptr))
 
 
+@pytest.mark.parametrize("nh", [1, 3])
+def test_guess_region_matches_numpy(nh):
+    V, F = lqh.icosphere(4)
+    L = build_energy(V, F).L
+    rng = np.random.default_rng(nh)
+    H = rng.choice(len(V), nh, replace=False).astype(np.int64)
+    r = rng.uniform(0.2, 0.6, nh)
+    sign = rng.choice([-1.0, 1.0], nh)
+    free = rng.random(len(V)) < 0.97
+    free[H] = False
+    pm = np.full(len(V), -1, dtype=np.int32)
+    a = JIT.guess_region(L.indptr, L.indices, V, H, r, sign, free, pm)
+    b = NP.guess_region(L.indptr, L.indices, V, H, r, sign, free, pm)
+    assert len(a[0]) > 50
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert np.all(pm == -1)
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_bordered_and_window_kernels_match_numpy(seed):
     Q, rng, Sl = window_problem(seed)

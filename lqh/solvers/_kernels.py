@@ -389,6 +389,77 @@ def dilate(indptr, indices, seeds, rings, posmap):
 
 
 @njit(**_JIT)
+def guess_region(indptr, indices, V, handles, r, sign, free, pm):
+    """Breadth-first growth from ``handles`` along the pattern, kept inside the union of the balls
+    of radii ``r`` around them; each vertex labelled with the sign of the handle nearest by
+    distance / r. Returns (sorted vertices, labels). ``pm`` as in :func:`submatrix`."""
+    nh, dim = handles.shape[0], V.shape[1]
+    rs = np.empty(nh)
+    for h in range(nh):
+        rs[h] = max(r[h], 1e-300)
+    queue = np.empty(16, np.int64)
+    touched = np.empty(16, np.int64)
+    nt = 0
+    head = tail = 0
+    for h in range(nh):
+        v = handles[h]
+        if pm[v] < 0:
+            pm[v] = 0
+            if tail == queue.shape[0]:
+                queue = np.concatenate((queue, np.empty(queue.shape[0], np.int64)))
+            queue[tail] = v
+            tail += 1
+            if nt == touched.shape[0]:
+                touched = np.concatenate((touched, np.empty(touched.shape[0], np.int64)))
+            touched[nt] = v
+            nt += 1
+    region = np.empty(16, np.int64)
+    labels = np.empty(16)
+    nr = 0
+    while head < tail and nr + nh <= 4_000_000:
+        v = queue[head]
+        head += 1
+        for e in range(indptr[v], indptr[v + 1]):
+            j = indices[e]
+            if pm[j] >= 0 or not free[j]:
+                continue
+            pm[j] = 0                                   # seen (accepted or not)
+            if nt == touched.shape[0]:
+                touched = np.concatenate((touched, np.empty(touched.shape[0], np.int64)))
+            touched[nt] = j
+            nt += 1
+            inside = False
+            best, lab = np.inf, 0.0
+            for h in range(nh):
+                acc = 0.0
+                for k in range(dim):
+                    t = V[j, k] - V[handles[h], k]
+                    acc += t * t
+                d = np.sqrt(acc)
+                if d < r[h]:
+                    inside = True
+                q = d / rs[h]
+                if q < best:
+                    best, lab = q, sign[h]
+            if not inside:
+                continue
+            if nr == region.shape[0]:
+                region = np.concatenate((region, np.empty(region.shape[0], np.int64)))
+                labels = np.concatenate((labels, np.empty(labels.shape[0])))
+            region[nr] = j
+            labels[nr] = lab
+            nr += 1
+            if tail == queue.shape[0]:
+                queue = np.concatenate((queue, np.empty(queue.shape[0], np.int64)))
+            queue[tail] = j
+            tail += 1
+    for i in range(nt):
+        pm[touched[i]] = -1
+    order = np.argsort(region[:nr])
+    return region[:nr][order], labels[:nr][order]
+
+
+@njit(**_JIT)
 def kt_times(Kr, Kc, Kv, Z, n1):
     """``K^T Z`` for K given by its entries (B position, column, value), columns 0..n1-1."""
     G = np.zeros((n1, Z.shape[1]))
@@ -440,5 +511,6 @@ def warm_up():
     pm = np.full(4, -1, dtype=np.int32)
     submatrix(indptr, indices, np.ones(4), S, pm)
     dilate(indptr, indices, S, 2, pm)
+    guess_region(indptr, indices, np.zeros((4, 3)), S[:1], np.ones(1), np.ones(1), core, pm)
     group_hessian(indptr, indices, np.ones(4), np.ones((4, 3)), np.ones(4), np.ones((4, 3)))
     merge_signed(S, np.ones(3), np.ones(3, dtype=bool), np.zeros(3, dtype=bool), A, np.ones(len(A)))

@@ -168,6 +168,47 @@ def dilate(indptr, indices, seeds, rings, posmap):
     return cur
 
 
+def bfs_region(indptr, indices, handles, nearest, free):
+    """Breadth-first growth from ``handles`` along the pattern, kept where ``nearest(points)``
+    says inside: (sorted vertices, their labels). ``nearest`` returns (inside, label) per point."""
+    visited = np.unique(handles)
+    front = visited
+    region, labels = [], []
+    while front.size:
+        _, nb, _ = _gather(indptr, indices, None, front)
+        nb = np.unique(nb)
+        nb = nb[free[nb] & (_positions(visited, nb) < 0)]
+        if not nb.size:
+            break
+        near, lab = nearest(nb)
+        ids = nb[near]
+        if not ids.size:
+            break
+        region.append(ids)
+        labels.append(lab[near])
+        visited = np.union1d(visited, ids)
+        front = ids
+        if len(visited) > 4_000_000:
+            break
+    if not region:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    S = np.concatenate(region)
+    s = np.concatenate(labels).astype(np.float64)
+    order = np.argsort(S)
+    return S[order], s[order]
+
+
+def guess_region(indptr, indices, V, handles, r, sign, free, pm):
+    """The geodesic disks of the local solver's first guess, for a few handles (see LocalBackend._guess)."""
+    H = V[handles]
+
+    def nearest(ids):
+        d = np.linalg.norm(V[ids][:, None, :] - H[None, :, :], axis=2)
+        j = np.argmin(d / np.maximum(r, 1e-300)[None, :], axis=1)
+        return (d < r[None, :]).any(axis=1), sign[j]
+    return bfs_region(indptr, indices, handles, nearest, free)
+
+
 def kt_times(Kr, Kc, Kv, Z, n1):
     if Z.shape[1] == 1:
         return np.bincount(Kc, weights=Kv * Z[Kr, 0], minlength=n1)[:, None]

@@ -348,50 +348,22 @@ class LocalBackend:
         if not np.any(r > 0):
             return _EMPTY, np.zeros(0)
         sign = np.sign(prob.p[nz])
-        few = len(handles) <= 8
-        tree = None
-        if not few:
-            from scipy.spatial import cKDTree
-            tree = cKDTree(V[handles])
-
-        def nearest(pts):
-            """(inside the union of balls, sign of the nearest handle by scaled distance)."""
-            if few:
-                d = np.linalg.norm(pts[:, None, :] - V[handles][None, :, :], axis=2)
-                j = np.argmin(d / np.maximum(r, 1e-300)[None, :], axis=1)
-                return (d < r[None, :]).any(axis=1), sign[j]
-            dd, ii = tree.query(pts)
-            return dd < r[ii], sign[ii]
-
         # Breadth-first growth along mesh edges (1-ring pattern of L), kept
         # inside the union of Euclidean balls: a cheap geodesic disk that does
         # not jump across to parts of the surface that are close in space.
         L = E.L
-        visited = np.unique(handles)
-        front = visited
-        region, labels = [], []
-        while front.size:
-            _, nb, _ = _gather(L.indptr, L.indices, None, front)
-            nb = np.unique(nb)
-            nb = nb[self._is_free[nb] & (_positions(visited, nb) < 0)]
-            if not nb.size:
-                break
-            near, lab = nearest(V[nb])
-            ids = nb[near]
-            if not ids.size:
-                break
-            region.append(ids)
-            labels.append(lab[near])
-            visited = np.union1d(visited, ids)
-            front = ids
-            if len(visited) > 4_000_000:
-                break
-        if not region:
-            return _EMPTY, np.zeros(0)
-        S = np.concatenate(region)
-        s = np.concatenate(labels).astype(np.float64)
-        order = np.argsort(S)
-        return S[order], s[order]
+        if len(handles) <= 8:
+            return K.guess_region(L.indptr, L.indices, V, handles.astype(np.int64), r, sign, self._is_free,
+                                  self._pm)
+        from scipy.spatial import cKDTree
+        from ._kernels_np import bfs_region
+        tree = cKDTree(V[handles])
+
+        def nearest(ids):
+            """(inside the union of balls, sign of the nearest handle)."""
+            dd, ii = tree.query(V[ids])
+            return dd < r[ii], sign[ii]
+        return bfs_region(L.indptr, L.indices, handles, nearest, self._is_free)
 
     # ----- the active-set method ----------------------------------------------
     def solve(self, prob):
