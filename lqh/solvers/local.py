@@ -57,6 +57,13 @@ and reused whenever the vertex changes again), and each solve costs two
 triangular solves and a small dense LU. The base lives in the backend
 across solves, so a warm re-solve after a drag or a ``lam`` nudge, where
 only rim vertices move, costs a few triangular solves and no factorisation.
+The Schur block's own LU is kept by bordering too (:class:`_SchurLU`), and
+within a PDAS run one triangular solve per iteration suffices
+(:meth:`_Base._top_from_reference`).
+
+The index-set bookkeeping (set splits, windows, the window product with Q,
+violations, event times) runs in compiled kernels, or their numpy versions
+in one-shot processes: :mod:`lqh.solvers.kernels`.
 """
 from __future__ import annotations
 
