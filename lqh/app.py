@@ -146,10 +146,16 @@ class App:
             write_png(path, cmap_image())
             self.ps.load_color_map(CMAP, str(path))
 
-    def _scalar(self, structure, name, mag):
+    def _scalar(self, structure, name, mag, islands=None):
+        """The colormap of ``mag``; ``islands`` (still vertices inside the region) take its lowest
+        colour rather than the grey of "did not move", which there reads as white specks."""
         from .figures import CMAP, CMAP_RANGE, field_values
         top = float(mag.max()) if mag.size and mag.max() > 0 else 1.0
-        structure.add_scalar_quantity(name, field_values(mag, top), enabled=True, cmap=CMAP, vminmax=CMAP_RANGE)
+        values = field_values(mag, top)
+        if islands is not None and len(islands):
+            values[islands] = 0.0
+        self.values_shown = values
+        structure.add_scalar_quantity(name, values, enabled=True, cmap=CMAP, vminmax=CMAP_RANGE)
 
     def _set_mesh(self, mesh, params=None):
         old = getattr(self, "worker", None)
@@ -161,6 +167,7 @@ class App:
         self.U_shown = np.zeros_like(mesh.V)
         self.mag_shown = np.zeros(len(mesh.V))
         self.boundary_shown = None
+        self.islands_shown = None
         self._has_cmap = False
         self._drawn = None                  # (handles, fixed, shown result) the point sets show
         self.stats = None
@@ -184,7 +191,7 @@ class App:
         ps, m, U = self.ps, self.ps_mesh, self.U_shown
         mag = self.mag_shown
         if self.show_cmap:
-            self._scalar(m, "displacement", mag)
+            self._scalar(m, "displacement", mag, self.islands_shown)
         elif self._has_cmap:
             m.remove_quantity("displacement")
         self._has_cmap = self.show_cmap
@@ -254,11 +261,13 @@ class App:
         self.V_shown, self.U_shown, self.stats = newest.V, newest.U, newest.stats
         if self.merge_view:                              # shown when the deformation view comes back
             self.mag_shown, self.boundary_shown = newest.magnitude, newest.boundary
+            self.islands_shown = newest.islands
             return
         p = self.session.params
         if p.use_radius and newest.stats.get("lam") and newest.request.params.use_radius:
             p.lam = float(newest.stats["lam"])           # the lambda slider shows what radius control chose
         self.mag_shown, self.boundary_shown = newest.magnitude, newest.boundary
+        self.islands_shown = newest.islands
         self.ps_mesh.update_vertex_positions(self.V_shown)
         self._update_quantities()
         self._update_points()

@@ -280,6 +280,7 @@ class SolveReply:
     ok: bool = False
     magnitude: np.ndarray = None    # |U_i|, for the colormap
     boundary: tuple = None          # (nodes (k,3), edges (e,2)) of the support's outer boundary
+    islands: np.ndarray = None      # still vertices inside the region (exact zeros where the field changes sign)
 
 
 def support_boundary(F, moved, V, min_share=0.02):
@@ -296,12 +297,17 @@ def boundary_indices(F, moved, min_share=0.02):
     drawn. Only still regions holding at least ``min_share`` of the still
     vertices (or the largest one) count as "outside".
     """
+    return region_parts(F, moved, min_share)[0]
+
+
+def region_parts(F, moved, min_share=0.02):
+    """(:func:`boundary_indices`, the still vertices inside the region: the islands it does not draw)."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
     n = len(moved)
     still = ~moved
     if not moved.any() or not still.any():
-        return None
+        return None, np.zeros(0, dtype=np.int64)
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     es = e[still[e[:, 0]] & still[e[:, 1]]]
     A = sp.coo_matrix((np.ones(len(es)), (es[:, 0], es[:, 1])), shape=(n, n))
@@ -309,15 +315,16 @@ def boundary_indices(F, moved, min_share=0.02):
     sizes = np.bincount(lab[still], minlength=lab.max() + 1)
     big = (sizes >= min_share * still.sum()) | (sizes == sizes.max())
     outside = still & big[lab]
+    islands = np.flatnonzero(still & ~outside)
     touch = outside[F].any(axis=1) & moved[F].any(axis=1)
     mixed = F[touch]
     edges = np.concatenate([mixed[:, [0, 1]], mixed[:, [1, 2]], mixed[:, [2, 0]]])
     edges = edges[moved[edges[:, 0]] & moved[edges[:, 1]]]
     if not len(edges):
-        return None
+        return None, islands
     edges = np.unique(np.sort(edges, axis=1), axis=0)
     nodes, inv = np.unique(edges, return_inverse=True)
-    return nodes, inv.reshape(-1, 2)
+    return (nodes, inv.reshape(-1, 2)), islands
 
 
 # ---------------------------------------------------------------------------
@@ -438,7 +445,7 @@ class SolverWorker:
         self.fault = None            # tests inject a callable(request) raising here
         self.cancel_after = float("inf")   # seconds a superseded drag solve may keep running
         self.setting_up = True             # the worker builds the default energy first
-        self._boundary = None              # (support, boundary_indices) of the last reply
+        self._boundary = None              # (support, boundary_indices, islands) of the last reply
         self._current = (None, 0.0)
         self._thread = threading.Thread(target=self._run, name="lqh-solver", daemon=True)
         self._thread.start()
@@ -558,10 +565,10 @@ class SolverWorker:
             # mode, small steps) reuses it instead of a connected-components pass over the mesh
             moved = np.zeros(len(res.U), dtype=bool)
             moved[sup] = True
-            self._boundary = (sup.copy(), boundary_indices(self.mesh.F, moved))
-        b = self._boundary[1]
+            self._boundary = (sup.copy(), *region_parts(self.mesh.F, moved))
+        b, islands = self._boundary[1], self._boundary[2]
         return SolveReply(req, V=res.V, U=res.U, stats=stats, ok=res.ok, magnitude=mag,
-                          boundary=None if b is None else (res.V[b[0]], b[1]))
+                          boundary=None if b is None else (res.V[b[0]], b[1]), islands=islands)
 
 
 # ---------------------------------------------------------------------------

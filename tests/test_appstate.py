@@ -117,6 +117,18 @@ def test_support_boundary_ignores_islands_inside_the_support():
     assert edges.max() < len(nodes)
 
 
+def test_islands_are_the_still_vertices_inside_the_region():
+    from lqh.appstate import region_parts
+    V, F = lqh.grid(21, 21)
+    moved = np.hypot(V[:, 0] - 0.5, V[:, 1] - 0.5) < 0.3
+    centre = 10 * 21 + 10
+    moved[[centre, centre + 1]] = False                # exact zeros inside the region
+    boundary, islands = region_parts(F, moved)
+    assert sorted(islands.tolist()) == [centre, centre + 1]
+    assert boundary is not None
+    assert len(region_parts(F, np.hypot(V[:, 0] - 0.5, V[:, 1] - 0.5) < 0.3)[1]) == 0
+
+
 def test_png_round_trip(tmp_path):
     rng = np.random.default_rng(0)
     img = rng.integers(0, 256, size=(17, 23, 3), dtype=np.uint8)
