@@ -233,6 +233,7 @@ class _Window:
     def __init__(self, Q, W, is_free, w, pm):
         self.W = W
         self.Q, self.core = _submatrix(Q, W, pm)
+        self.diag = self.Q.diagonal()
         self.free = is_free[W]
         self.w = w[W]
 
@@ -613,7 +614,7 @@ class LocalBackend:
                 keep = ~wrong
                 flip = np.zeros(len(S), dtype=bool)
                 if np.isfinite(self.flip_c):
-                    diag = win.Q.diagonal()[Sl]
+                    diag = win.diag[Sl]
                     flip = wrong & (np.abs(x) > self.flip_c * lw[Sl] / diag)
                     keep |= flip
                 if self.partial and it > self.partial_after and (wrong.sum() + entering.size) > 8:
@@ -621,7 +622,7 @@ class LocalBackend:
                     # all-at-once updates churn it): apply only the larger changes
                     nch = int(wrong.sum()) + entering.size
                     m_ch = max(8, int(self.partial * nch))
-                    diag = win.Q.diagonal()[Sl]
+                    diag = win.diag[Sl]
                     sw = np.where(wrong, np.abs(x) * diag / lw[Sl], -1.0)
                     se = viol[entering]
                     cut = np.sort(np.concatenate([sw[wrong], se]))[::-1][m_ch - 1]
