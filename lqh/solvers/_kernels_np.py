@@ -12,6 +12,7 @@ import scipy.sparse as sp
 
 
 def _positions(keys, items):
+    """Position of each of ``items`` in the sorted array ``keys`` (-1 when absent)."""
     if len(keys) == 0:
         return np.full(len(items), -1, dtype=np.int64)
     pos = np.searchsorted(keys, items)
@@ -133,6 +134,7 @@ def merge_signed(S, s, keep, flip, Wn, sn):
 
 
 def _gather(indptr, indices, data, idx):
+    """Rows ``idx`` of a CSR matrix as (row position, column (int64), value) triples."""
     starts = indptr[idx].astype(np.int64)
     lens = indptr[idx + 1] - starts
     total = int(lens.sum())

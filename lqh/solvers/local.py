@@ -74,6 +74,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs
 
+from ._kernels_np import _gather, _positions   # the index-set helpers both kernel versions share
 from .kernels import K
 from .base import Outcome, splu_spd
 
@@ -154,26 +155,6 @@ def _one_blas_thread():
 
 # ----- index-set kernels (cost proportional to the sets, never to n) ---------------
 _EMPTY = np.zeros(0, dtype=np.int64)
-
-
-def _gather(indptr, indices, data, idx):
-    """Rows ``idx`` of a CSR matrix as (row position, column, value) triples."""
-    starts = indptr[idx].astype(np.int64)
-    lens = indptr[idx + 1] - starts
-    total = int(lens.sum())
-    offs = np.repeat(starts - (np.cumsum(lens) - lens), lens) + np.arange(total)
-    rows = np.repeat(np.arange(len(idx)), lens)
-    # vertex sets are int64 throughout (one compiled variant of each kernel)
-    return rows, indices[offs].astype(np.int64), (data[offs] if data is not None else None)
-
-
-def _positions(sorted_set, items):
-    """Position of each of ``items`` in the sorted array ``sorted_set`` (-1 when absent)."""
-    if len(sorted_set) == 0:
-        return np.full(len(items), -1, dtype=np.int64)
-    pos = np.searchsorted(sorted_set, items)
-    pos[pos == len(sorted_set)] = 0
-    return np.where(sorted_set[pos] == items, pos, -1)
 
 
 def _merge(sorted_set, few):
