@@ -154,7 +154,6 @@ class App:
         values = field_values(mag, top)
         if islands is not None and len(islands):
             values[islands] = 0.0
-        self.values_shown = values
         structure.add_scalar_quantity(name, values, enabled=True, cmap=CMAP, vminmax=CMAP_RANGE)
 
     def _set_mesh(self, mesh, params=None):

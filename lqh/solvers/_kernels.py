@@ -22,29 +22,8 @@ _JIT = dict(cache=True, nogil=True, boundscheck=False)
 
 
 @njit(**_JIT)
-def locate(W, core, S):
-    """Positions of sorted ``S`` in sorted ``W`` (-1 when absent), and whether all are in the core."""
-    m, n = W.shape[0], S.shape[0]
-    pos = np.empty(n, np.int64)
-    inside = True
-    i = 0
-    for j in range(n):
-        v = S[j]
-        while i < m and W[i] < v:
-            i += 1
-        if i < m and W[i] == v:
-            pos[j] = i
-            if not core[i]:
-                inside = False
-        else:
-            pos[j] = -1
-            inside = False
-    return pos, inside
-
-
-@njit(**_JIT)
 def positions_sorted(keys, items):
-    """Position of each of sorted ``items`` in sorted ``keys`` (-1 when absent)."""
+    """Position of each of sorted ``items`` in sorted ``keys`` (-1 when absent): one merge walk."""
     m, n = keys.shape[0], items.shape[0]
     pos = np.empty(n, np.int64)
     i = 0
@@ -57,32 +36,41 @@ def positions_sorted(keys, items):
 
 
 @njit(**_JIT)
+def locate(W, core, S):
+    """Positions of sorted ``S`` in sorted ``W`` (-1 when absent), and whether all are in the core."""
+    pos = positions_sorted(W, S)
+    inside = True
+    for j in range(pos.shape[0]):
+        if pos[j] < 0 or not core[pos[j]]:
+            inside = False
+            break
+    return pos, inside
+
+
+@njit(**_JIT)
 def split_sets(B, S):
     """For sorted B and S: positions of S in B (-1 when absent), A = S - B, D = B - S."""
-    nb, ns = B.shape[0], S.shape[0]
-    pos = np.empty(ns, np.int64)
-    present = np.zeros(nb, np.bool_)
-    A = np.empty(ns, np.int64)
+    pos = positions_sorted(B, S)
+    present = np.zeros(B.shape[0], np.bool_)
     na = 0
-    i = 0
-    for j in range(ns):
-        v = S[j]
-        while i < nb and B[i] < v:
-            i += 1
-        if i < nb and B[i] == v:
-            pos[j] = i
-            present[i] = True
+    for j in range(pos.shape[0]):
+        if pos[j] >= 0:
+            present[pos[j]] = True
         else:
-            pos[j] = -1
-            A[na] = v
             na += 1
-    D = np.empty(nb - (ns - na), np.int64)
-    nd = 0
-    for i in range(nb):
+    A = np.empty(na, np.int64)
+    a = 0
+    for j in range(pos.shape[0]):
+        if pos[j] < 0:
+            A[a] = S[j]
+            a += 1
+    D = np.empty(B.shape[0] - (S.shape[0] - na), np.int64)
+    d = 0
+    for i in range(B.shape[0]):
         if not present[i]:
-            D[nd] = B[i]
-            nd += 1
-    return pos, A[:na], D[:nd]
+            D[d] = B[i]
+            d += 1
+    return pos, A, D
 
 
 @njit(**_JIT)
@@ -135,24 +123,15 @@ def bordered_rhs(nb, k, pos, rhs):
 
 
 @njit(**_JIT)
-def sub_KT(top, rows, cj, vals, z):
-    """``top -= K_J^T z`` in place (the product summed first, as numpy's bincount does, so both
-    implementations give the same bits)."""
-    acc = np.zeros(top.shape[0])
-    for e in range(rows.shape[0]):
-        acc[cj[e]] += vals[e] * z[rows[e]]
-    for j in range(top.shape[0]):
-        top[j] -= acc[j]
-
-
-@njit(**_JIT)
-def sub_K(r, rows, cj, vals, y):
-    """``r -= K_J y`` in place (summed first, like :func:`sub_KT`)."""
-    acc = np.zeros(r.shape[0])
-    for e in range(rows.shape[0]):
-        acc[rows[e]] += vals[e] * y[cj[e]]
-    for i in range(r.shape[0]):
-        r[i] -= acc[i]
+def sub_scatter(out, to, frm, vals, v):
+    """``out[to[e]] -= vals[e] * v[frm[e]]`` summed over e, in place: ``K_J^T z`` with (to, frm) =
+    (column, row) of K's entries, ``K_J y`` with (row, column). The sum is formed first, as
+    numpy's bincount does, so both implementations give the same bits."""
+    acc = np.zeros(out.shape[0])
+    for e in range(to.shape[0]):
+        acc[to[e]] += vals[e] * v[frm[e]]
+    for i in range(out.shape[0]):
+        out[i] -= acc[i]
 
 
 @njit(**_JIT)
@@ -389,6 +368,15 @@ def dilate(indptr, indices, seeds, rings, posmap):
 
 
 @njit(**_JIT)
+def _append(arr, count, value):
+    """``arr`` with ``value`` at ``count`` (grown by doubling when full), and ``count + 1``."""
+    if count == arr.shape[0]:
+        arr = np.concatenate((arr, np.empty(arr.shape[0], arr.dtype)))
+    arr[count] = value
+    return arr, count + 1
+
+
+@njit(**_JIT)
 def guess_region(indptr, indices, V, handles, r, sign, free, pm):
     """Breadth-first growth from ``handles`` along the pattern, kept inside the union of the balls
     of radii ``r`` around them; each vertex labelled with the sign of the handle nearest by
@@ -397,26 +385,18 @@ def guess_region(indptr, indices, V, handles, r, sign, free, pm):
     rs = np.empty(nh)
     for h in range(nh):
         rs[h] = max(r[h], 1e-300)
-    queue = np.empty(16, np.int64)
-    touched = np.empty(16, np.int64)
-    nt = 0
-    head = tail = 0
+    queue = np.empty(16, np.int64)       # the handles, then the region in the order reached
+    touched = np.empty(16, np.int64)     # every vertex marked in pm, to clear it after
+    labels = np.empty(16)
+    nt = head = tail = 0
     for h in range(nh):
         v = handles[h]
         if pm[v] < 0:
             pm[v] = 0
-            if tail == queue.shape[0]:
-                queue = np.concatenate((queue, np.empty(queue.shape[0], np.int64)))
-            queue[tail] = v
-            tail += 1
-            if nt == touched.shape[0]:
-                touched = np.concatenate((touched, np.empty(touched.shape[0], np.int64)))
-            touched[nt] = v
-            nt += 1
-    region = np.empty(16, np.int64)
-    labels = np.empty(16)
-    nr = 0
-    while head < tail and nr + nh <= 4_000_000:
+            queue, tail = _append(queue, tail, v)
+            touched, nt = _append(touched, nt, v)
+    start = tail
+    while head < tail and tail <= 4_000_000:
         v = queue[head]
         head += 1
         for e in range(indptr[v], indptr[v + 1]):
@@ -424,10 +404,7 @@ def guess_region(indptr, indices, V, handles, r, sign, free, pm):
             if pm[j] >= 0 or not free[j]:
                 continue
             pm[j] = 0                                   # seen (accepted or not)
-            if nt == touched.shape[0]:
-                touched = np.concatenate((touched, np.empty(touched.shape[0], np.int64)))
-            touched[nt] = j
-            nt += 1
+            touched, nt = _append(touched, nt, j)
             inside = False
             best, lab = np.inf, 0.0
             for h in range(nh):
@@ -443,20 +420,13 @@ def guess_region(indptr, indices, V, handles, r, sign, free, pm):
                     best, lab = q, sign[h]
             if not inside:
                 continue
-            if nr == region.shape[0]:
-                region = np.concatenate((region, np.empty(region.shape[0], np.int64)))
-                labels = np.concatenate((labels, np.empty(labels.shape[0])))
-            region[nr] = j
-            labels[nr] = lab
-            nr += 1
-            if tail == queue.shape[0]:
-                queue = np.concatenate((queue, np.empty(queue.shape[0], np.int64)))
-            queue[tail] = j
-            tail += 1
+            labels, _ = _append(labels, tail - start, lab)
+            queue, tail = _append(queue, tail, j)
     for i in range(nt):
         pm[touched[i]] = -1
-    order = np.argsort(region[:nr])
-    return region[:nr][order], labels[:nr][order]
+    region, labels = queue[start:tail], labels[:tail - start]
+    order = np.argsort(region)
+    return region[order], labels[order]
 
 
 @njit(**_JIT)
@@ -498,8 +468,7 @@ def warm_up():
     select_columns(np.zeros(1, np.int64), np.zeros(1, np.int64), np.ones(1), np.zeros(1, np.int64), 1)
     rB, top = bordered_rhs(3, 2, pos, np.ones(3))
     e = np.zeros(1, np.int64)
-    sub_KT(top, e, e, np.ones(1), rB)
-    sub_K(rB, e, e, np.ones(1), top)
+    sub_scatter(top, e, e, np.ones(1), rB)
     bordered_x(pos, rB, top)
     indptr = np.arange(5, dtype=np.int32)
     indices = np.arange(4, dtype=np.int32)

@@ -59,12 +59,8 @@ def bordered_rhs(nb, k, pos, rhs):
     return rB, top
 
 
-def sub_KT(top, rows, cj, vals, z):
-    top -= np.bincount(cj, weights=vals * z[rows], minlength=len(top))
-
-
-def sub_K(r, rows, cj, vals, y):
-    r -= np.bincount(rows, weights=vals * y[cj], minlength=len(r))
+def sub_scatter(out, to, frm, vals, v):
+    out -= np.bincount(to, weights=vals * v[frm], minlength=len(out))
 
 
 def bordered_x(pos, xB, yv):

@@ -50,7 +50,8 @@ import scipy.sparse as sp
 
 from .kernels import K
 from .base import splu_spd
-from .local import _gather, _positions, _submatrix, posmap
+from ._kernels_np import _gather, _positions
+from .local import _submatrix, posmap
 
 __all__ = ["GroupOutcome", "GroupSolver", "group_kkt_residual", "group_objective"]
 

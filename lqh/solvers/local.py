@@ -918,7 +918,7 @@ class _Base:
         if np.any(cols < 0):
             return False
         rows, cj, vals = self._kj
-        K.sub_KT(top, rows, cj, vals, z0)
+        K.sub_scatter(top, cj, rows, vals, z0)
         if len(diff):
             top += self.M[np.ix_(J, cols)] @ (rB[diff] - rB0[diff])
         return True
@@ -949,8 +949,8 @@ class _Base:
         rB, top = K.bordered_rhs(nb, k, pos, rhs)        # [r_B with zeros at D], [r_A; 0]
         if not self._top_from_reference(rB, top, J):
             zb = self.lu.solve(rB)
-            K.sub_KT(top, rows, cj, vals, zb)
+            K.sub_scatter(top, cj, rows, vals, zb)
             self._zref = (rB.copy(), zb)
         yv = self._schur.solve(top)
-        K.sub_K(rB, rows, cj, vals, yv)
+        K.sub_scatter(rB, rows, cj, vals, yv)
         return K.bordered_x(pos, self.lu.solve(rB), yv)
