@@ -311,3 +311,41 @@ def test_group_block_step_fixes_a_small_row_far_from_stationary():
         W[S] = Xs
         return group_objective(E.Q, E.w, lam, W)
     assert energy(X2) < energy(X)
+
+
+def test_group_line_search_sees_progress_below_the_objectives_rounding():
+    """A step that only mends a rim row with norm ~1e-9 changes the objective by ~1e-19 against
+    ~1: comparing two values of f cannot see it, the change computed as differences does."""
+    import scipy.sparse as sp
+    from lqh.solvers.group import GroupSolver
+    Q = sp.identity(3, format="csr")
+    gs = GroupSolver(Q, np.ones(3))
+    lw = np.array([0.1, 1e-10, 1e-10])
+    B = np.array([[-1.0, 0, 0], [-1e-9, 0, 0], [-1e-9, 0, 0]])
+    # row 0 at its optimum; rows 1 and 2 off theirs, (0.95e-9, 0, 0); the step mends row 1 only,
+    # so the largest relative gradient (row 2's) does not fall either
+    X = np.array([[0.95, 0, 0], [0.3e-9, 0.3e-9, 0], [0.3e-9, 0.3e-9, 0]])
+    step = np.array([[0, 0, 0], [0.65e-9, -0.3e-9, 0], [0, 0, 0]])
+    grad = 2.0 * (Q @ X + B) + (lw / np.linalg.norm(X, axis=1))[:, None] * X
+    assert gs._f(Q, B, X + step, lw) == gs._f(Q, B, X, lw)    # f cannot tell the two apart
+    Xt = gs._line_search(Q, B, X, step, grad, lw)
+    assert Xt is not X
+    np.testing.assert_allclose(Xt[1], [0.95e-9, 0, 0], rtol=0, atol=1e-20)
+
+
+@pytest.mark.slow
+def test_rotation_drag_with_a_large_support_stays_certified():
+    """A horse rotation drag with a 2.4-2.8k support: Newton once cycled on rim rows with norms
+    ~1e-8 (the objective could not see them) and returned KKT 0.4-2.0 as 'inaccurate'."""
+    mesh = lqh.read_mesh(shared_mesh("horse.ply"))
+    V, F = mesh.V, mesh.F
+    h = int(np.argmax(np.linalg.norm(V - V.mean(axis=0), axis=1)))
+    d = Deformer(V, F, mode="grouped")
+    region = np.flatnonzero(np.linalg.norm(V - V[h], axis=1) < 0.02 * d.diagonal)
+    d.set_handles([region])
+    off = np.array([0.3, 0.2, 1.0]) * 0.03 * d.diagonal
+    for k in range(9):
+        res = d.deform(offsets=[off * 1.02 ** k], rotations=[rotation_matrix([0, 0, 1], np.deg2rad(20) * 1.02 ** k)],
+                       lam=1805.0)
+        assert res.status == "solved" and res.kkt_residual <= d.tol, (k, res.status, res.kkt_residual)
+        assert len(res.support) > 2000

@@ -57,6 +57,8 @@ __all__ = ["GroupOutcome", "GroupSolver", "group_kkt_residual", "group_objective
 
 #: A small row (see GroupSolver._drop) this far from stationary, relative to lam w_i, gets a block step.
 SMALL_ROW_VIOLATION = 1e-2
+#: Newton steps without halving the largest relative gradient before block steps break a stall.
+STALL_STEPS = 8
 
 
 @dataclass
@@ -313,6 +315,8 @@ class GroupSolver:
         iters = facts = 0
         D = P.shape[1]
         blocks = None                            # (S, Q_SS, Q_SC P), kept while S stays
+        hist = []                                # the largest relative gradient after each Newton step
+        unstalled_at = np.inf                    # the relative gradient when block steps last broke a stall
         while len(S):
             if self.should_stop is not None and self.should_stop():
                 from ..errors import Cancelled
@@ -330,9 +334,18 @@ class GroupSolver:
             nx = _row_norms(X)
             QX = QSS @ X + B
             grad = 2.0 * QX + (lw / nx)[:, None] * X
-            grel = float((_row_norms(grad) / lw).max())
+            rows = _row_norms(grad) / lw
+            grel = float(rows.max())
             if grel <= 0.5 * tol or iters >= self.max_newton:
                 break
+            hist.append(grel)
+            if len(hist) > STALL_STEPS and grel > 0.5 * hist[-1 - STALL_STEPS]:
+                # Newton stalls: rim rows with tiny norms, coupled, go round a cycle the
+                # objective cannot see (a horse rotation with a 2.5k support did for 200 steps
+                # at KKT 2.0); block steps break it
+                X = self._unstall(QSS, B, X, lw, dq, rows, tol)
+                hist = []
+                continue
             Nrm = X / nx[:, None]
             k = len(S)
             if reuse:
@@ -347,7 +360,10 @@ class GroupSolver:
             iters += 1
             X_new = self._line_search(QSS, B, X, step, grad, lw)
             if X_new is X:
-                break                            # no descent left: at the floating-point floor
+                if grel >= 0.5 * unstalled_at:
+                    break                        # no descent left: at the floating-point floor
+                X_new = self._unstall(QSS, B, X, lw, dq, rows, tol)   # or a stall: block steps
+                unstalled_at = grel
             X = X_new
         return X, S, iters, facts
 
@@ -404,16 +420,45 @@ class GroupSolver:
         """
         f0 = self._f(QSS, B, X, lw)
         slope = float(np.einsum("ij,ij->", grad, step))
+        # the change f(X + t step) - f(X), computed as a sum of differences: the rows near the
+        # rim (norms ~1e-7 of the core's) change f far below its rounding error, so comparing
+        # two values of f cannot see their progress (a horse rotation stalled at KKT 0.4 so)
+        QD = QSS @ step
+        a2 = float(np.einsum("ij,ij->", step, QD))
+        b1 = float(np.einsum("ij,ij->", QSS @ X + B, step)) * 2.0
+        nx = _row_norms(X)
+        xd = np.einsum("ij,ij->i", X, step)
+        dd = np.einsum("ij,ij->i", step, step)
         t = 1.0
         for _ in range(40):
             Xt = X + t * step
-            ft = self._f(QSS, B, Xt, lw)
-            if ft <= f0 + 1e-4 * t * slope and ft < f0:
+            nt = _row_norms(Xt)
+            den = nt + nx
+            dnorm = np.divide(2.0 * t * xd + t * t * dd, den, out=np.zeros_like(den), where=den > 0)
+            df = t * t * a2 + t * b1 + float(np.dot(lw, dnorm))
+            if df <= 1e-4 * t * slope and df < 0:
                 return Xt
+            ft = f0 + df
             if t == 1.0 and abs(ft - f0) <= 1e-12 * abs(f0) and np.all(_row_norms(Xt) > 0):
                 if self._grad_rel(QSS, B, Xt, lw) < (_row_norms(grad) / lw).max():
                     return Xt
             t *= 0.5
+        return X
+
+    def _unstall(self, QSS, B, X, lw, dq, rows, tol):
+        """Three sweeps of exact block steps on the rows off stationarity (``rows``: their
+        relative gradients).
+
+        Each step lowers the objective (an exact minimisation over one vertex),
+        so a cycle of Newton steps is broken; rows whose optimum is 0 are left
+        at 0 for the caller's drop test.
+        """
+        for _ in range(3):
+            X, keep = self._drop(QSS, B, X, lw, dq, force=rows > 0.5 * tol)
+            nx = _row_norms(X)
+            if not keep.all() or not np.all(nx > 0):
+                break
+            rows = _row_norms(2.0 * (QSS @ X + B) + (lw / nx)[:, None] * X) / lw
         return X
 
     @staticmethod
@@ -422,7 +467,7 @@ class GroupSolver:
         return float((_row_norms(g) / lw).max())
 
     @staticmethod
-    def _drop(QSS, B, X, lw, dq):
+    def _drop(QSS, B, X, lw, dq, force=None):
         """Exact block-coordinate steps on the vertices Newton cannot move well, one at a time.
 
         * ``||h_i|| <= lw_i`` (``h_i`` the gradient from the other vertices):
@@ -435,6 +480,7 @@ class GroupSolver:
           (found on a blob rotation, where a damped Newton stalled at KKT
           7e-2 with such rows), so it jumps to its block optimum
           ``-(||h_i|| - lw_i) / (2 Q_ii) h_i / ||h_i||``.
+        * Rows marked by ``force`` (:meth:`_unstall`).
 
         Every step is an exact minimisation over one vertex, so the objective
         never increases. Returns ``(X, keep)``.
@@ -444,7 +490,10 @@ class GroupSolver:
         cos = -np.einsum("ij,ij->i", H, X) / np.maximum(hn * xn, 1e-300)
         rowg = _row_norms(H + (2.0 * dq + lw / np.maximum(xn, 1e-300))[:, None] * X) / lw
         small = xn < lw / (2.0 * dq)
-        cand = np.flatnonzero((hn <= lw) | (small & ((cos < 0.95) | (rowg > SMALL_ROW_VIOLATION))))
+        cand = (hn <= lw) | (small & ((cos < 0.95) | (rowg > SMALL_ROW_VIOLATION)))
+        if force is not None:
+            cand |= force
+        cand = np.flatnonzero(cand)
         keep = np.ones(len(X), dtype=bool)
         if cand.size == 0:
             return X, keep
@@ -460,8 +509,8 @@ class GroupSolver:
             else:
                 xn_i = np.sqrt(x @ x)
                 gi = hi + (2.0 * dq[i] + lw[i] / max(xn_i, 1e-300)) * x
-                if xn_i >= lw[i] / (2.0 * dq[i]) or (-(hi @ x) >= 0.95 * h * xn_i
-                                                     and np.sqrt(gi @ gi) <= SMALL_ROW_VIOLATION * lw[i]):
+                if not (force is not None and force[i]) and (xn_i >= lw[i] / (2.0 * dq[i]) or (
+                        -(hi @ x) >= 0.95 * h * xn_i and np.sqrt(gi @ gi) <= SMALL_ROW_VIOLATION * lw[i])):
                     continue                    # an earlier step fixed it
                 new = -((h - lw[i]) / (2.0 * dq[i]) / h) * hi
             delta = new - x
