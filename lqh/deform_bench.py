@@ -4,8 +4,10 @@
 
 For each mesh (default: ../shared/meshes/horse.ply, 48,485 vertices, when it
 exists, and the generated 40,962-vertex blob) one handle vertex is dragged:
-lam is chosen so that the grouped support has about ``--support`` vertices,
-then ``--steps`` drag steps each change the offset by 2%. Rows:
+lam is chosen so that the grouped support has about ``--support`` vertices at
+the drag's middle step, then ``--steps`` drag steps each change the offset by
+2% (at a fixed lam the support grows with the offset: the table gives its
+size at the first and the last step). Rows:
 
 * ``grouped``, ``paper`` at that fixed lam (the support grows with the drag);
 * ``grouped @radius``: radius control at a fixed radius, where the field
@@ -44,8 +46,10 @@ def _lower_bound(E, C, S, reps=3):
 
 
 def bench_mesh(name, V, F, steps=20, support=2000, log=print):
+    from .bench import calibrate_lam
     from .deform import Deformer, rotation_matrix
     from .energy import build_energy
+    from .fields import LocalizedField
     t = time.perf_counter()
     E = build_energy(V, F)
     setup = time.perf_counter() - t
@@ -55,19 +59,23 @@ def bench_mesh(name, V, F, steps=20, support=2000, log=print):
     d0 = Deformer(V, F, E=E).set_handles([[h]])
     diag = d0.diagonal
     off = np.array([0.3, 0.2, 1.0]) * 0.03 * diag
-    # radius giving about `support` vertices: area share ~ pi r^2 / A on a surface
-    R = 1.15 * np.sqrt(support / n * E.area / np.pi) / diag
+    # lam for a grouped support of about `support` vertices at the drag's middle step (the support
+    # grows with the offset at a fixed lam): a translated handle's grouped field is the scalar field
+    # of the offset's length in the deformer's units, whose support is searched for that size. (An
+    # area-share radius, used before, gave the horse's leg 1,055 vertices for 2,000.)
     t = time.perf_counter()
-    r0 = d0.deform(offsets=[off], radius=R)
-    t_radius = time.perf_counter() - t
-    lam = r0.lam
-    log(f"{name}: {n:,} vertices, set-up {setup:.2f} s; radius {R:.3f} -> lam {lam:.4g}, "
-        f"support {len(r0.support):,} ({t_radius:.2f} s)")
+    mid = float(np.linalg.norm(off)) * 1.02 ** (steps // 2) / d0.scale
+    lam, _, _, _, within = calibrate_lam(E, LocalizedField(V, F, E=E), h, mid, support)
+    r0 = d0.deform(offsets=[off * 1.02 ** (steps // 2)], lam=lam)
+    R = r0.radius                                               # for the radius-control row
+    log(f"{name}: {n:,} vertices, set-up {setup:.2f} s; lam {lam:.4g} -> support {len(r0.support):,} mid-drag"
+        f"{'' if within else ' (not within 20% of ' + format(support, ',') + ')'}, radius {R:.3f} "
+        f"({time.perf_counter() - t:.2f} s)")
     rows = []
 
     def drag(label, mode, kw, rot=None, handles=None):
         d = Deformer(V, F, mode=mode, E=E).set_handles([handles if handles is not None else [h]])
-        ts, solves = [], 0
+        ts, solves, first = [], 0, 0
         res = None
         for k in range(steps + 1):
             o = off * 1.02 ** k
@@ -76,12 +84,14 @@ def bench_mesh(name, V, F, steps=20, support=2000, log=print):
             res = d.deform(offsets=[o], rotations=rots, **kw)
             ts.append(time.perf_counter() - t)
             solves += res.solves if k else 0
+            first = first or len(res.support)
             if not res.ok:
                 log(f"  {label}: step {k} {res.status}: {res.message}")
         C = np.concatenate(d.groups)
         lb = _lower_bound(E, C, res.support) * (3 if mode == "paper" else 1)
         warm = np.array(ts[1:])
-        rows.append({"mesh": name, "n_vertices": n, "run": label, "support": int(len(res.support)),
+        rows.append({"mesh": name, "n_vertices": n, "run": label, "support_first": int(first),
+                     "support": int(len(res.support)),
                      "cold_ms": ts[0] * 1e3, "warm_median_ms": float(np.median(warm) * 1e3),
                      "warm_max_ms": float(warm.max() * 1e3), "solves_per_step": solves / steps,
                      "lower_bound_ms": lb * 1e3, "warm_over_bound": float(np.median(warm) / lb),
@@ -99,11 +109,12 @@ def bench_mesh(name, V, F, steps=20, support=2000, log=print):
 
 
 def format_table(rows):
-    head = (f"{'mesh':12s} {'#V':>7s} {'run':22s} {'support':>7s} {'cold':>8s} {'warm med':>9s} {'warm max':>9s} "
+    head = (f"{'mesh':12s} {'#V':>7s} {'run':22s} {'support':>11s} {'cold':>8s} {'warm med':>9s} {'warm max':>9s} "
             f"{'solves/step':>11s} {'bound':>7s} {'warm/bound':>10s}")
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r['mesh'][:12]:12s} {r['n_vertices']:7,d} {r['run']:22s} {r['support']:7,d} "
+        sup = f"{r['support_first']:,}-{r['support']:,}"
+        lines.append(f"{r['mesh'][:12]:12s} {r['n_vertices']:7,d} {r['run']:22s} {sup:>11s} "
                      f"{r['cold_ms']:7.0f}ms {r['warm_median_ms']:8.1f}ms {r['warm_max_ms']:8.1f}ms "
                      f"{r['solves_per_step']:11.2f} {r['lower_bound_ms']:6.1f}ms {r['warm_over_bound']:10.2f}")
     lines.append("warm = one drag step (offset +2%); bound = one SuperLU factor+solve of the final support system "
