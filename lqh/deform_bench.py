@@ -84,7 +84,8 @@ def bench_mesh(name, V, F, steps=20, support=2000, log=print):
             res = d.deform(offsets=[o], rotations=rots, **kw)
             ts.append(time.perf_counter() - t)
             solves += res.solves if k else 0
-            first = first or len(res.support)
+            if k == 0:
+                first = len(res.support)
             if not res.ok:
                 log(f"  {label}: step {k} {res.status}: {res.message}")
         C = np.concatenate(d.groups)

@@ -438,8 +438,7 @@ class GroupSolver:
             df = t * t * a2 + t * b1 + float(np.dot(lw, dnorm))
             if df <= 1e-4 * t * slope and df < 0:
                 return Xt
-            ft = f0 + df
-            if t == 1.0 and abs(ft - f0) <= 1e-12 * abs(f0) and np.all(_row_norms(Xt) > 0):
+            if t == 1.0 and abs(df) <= 1e-12 * abs(f0) and np.all(nt > 0):
                 if self._grad_rel(QSS, B, Xt, lw) < (_row_norms(grad) / lw).max():
                     return Xt
             t *= 0.5
