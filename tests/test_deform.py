@@ -348,4 +348,5 @@ def test_rotation_drag_with_a_large_support_stays_certified():
         res = d.deform(offsets=[off * 1.02 ** k], rotations=[rotation_matrix([0, 0, 1], np.deg2rad(20) * 1.02 ** k)],
                        lam=1805.0)
         assert res.status == "solved" and res.kkt_residual <= d.tol, (k, res.status, res.kkt_residual)
+        assert group_kkt(d.E, 1805.0, res.U / d.scale, free_vertices(d.E, region)) <= 1e-6   # written out apart
         assert len(res.support) > 2000
