@@ -334,9 +334,11 @@ def test_group_line_search_sees_progress_below_the_objectives_rounding():
 
 
 @pytest.mark.slow
-def test_rotation_drag_with_a_large_support_stays_certified():
+@pytest.mark.parametrize("lam, steps", [(1805.0, 9), (2200.3117489874576, 18)])
+def test_rotation_drag_with_a_large_support_stays_certified(lam, steps):
     """A horse rotation drag with a 2.4-2.8k support: Newton once cycled on rim rows with norms
-    ~1e-8 (the objective could not see them) and returned KKT 0.4-2.0 as 'inaccurate'."""
+    ~1e-8 (the objective could not see them) and returned KKT 0.4-2.0 as 'inaccurate' (from step 5
+    at the first lam); at the second, a 6-row cluster held KKT 5.8 at step 17."""
     mesh = lqh.read_mesh(shared_mesh("horse.ply"))
     V, F = mesh.V, mesh.F
     h = int(np.argmax(np.linalg.norm(V - V.mean(axis=0), axis=1)))
@@ -344,9 +346,9 @@ def test_rotation_drag_with_a_large_support_stays_certified():
     region = np.flatnonzero(np.linalg.norm(V - V[h], axis=1) < 0.02 * d.diagonal)
     d.set_handles([region])
     off = np.array([0.3, 0.2, 1.0]) * 0.03 * d.diagonal
-    for k in range(9):
+    for k in range(steps):
         res = d.deform(offsets=[off * 1.02 ** k], rotations=[rotation_matrix([0, 0, 1], np.deg2rad(20) * 1.02 ** k)],
-                       lam=1805.0)
+                       lam=lam)
         assert res.status == "solved" and res.kkt_residual <= d.tol, (k, res.status, res.kkt_residual)
-        assert group_kkt(d.E, 1805.0, res.U / d.scale, free_vertices(d.E, region)) <= 1e-6   # written out apart
+        assert group_kkt(d.E, lam, res.U / d.scale, free_vertices(d.E, region)) <= 1e-6   # written out apart
         assert len(res.support) > 2000

@@ -311,12 +311,19 @@ class GroupSolver:
         return splu_spd(QSS).solve(-B)
 
     def _minimise_on(self, S, X, C, P, lam, tol, reuse=True):
-        """Damped Newton on ``S``, dropping vertices whose block optimum is zero."""
+        """Damped Newton on ``S``, dropping vertices whose block optimum is zero.
+
+        A stall (the largest relative gradient not halved in :data:`STALL_STEPS`
+        steps, or no descent) gets block steps (:meth:`_unstall`); a second one
+        leaves the rows off stationarity to block steps for the rest of the run.
+        """
         iters = facts = 0
         D = P.shape[1]
         blocks = None                            # (S, Q_SS, Q_SC P), kept while S stays
         hist = []                                # the largest relative gradient after each Newton step
         unstalled_at = np.inf                    # the relative gradient when block steps last broke a stall
+        frozen = None                            # vertices Newton no longer moves (see below)
+        stalls = 0
         while len(S):
             if self.should_stop is not None and self.should_stop():
                 from ..errors import Cancelled
@@ -344,6 +351,15 @@ class GroupSolver:
                 # objective cannot see (a horse rotation with a 2.5k support did for 200 steps
                 # at KKT 2.0); block steps break it
                 X = self._unstall(QSS, B, X, lw, dq, rows, tol)
+                stalls += 1
+                if stalls >= 2:
+                    # stalled again: the inexact Newton steps keep undoing the block steps on
+                    # those rows (CG's residual test is dominated by the large rows). From now on
+                    # Newton leaves them alone and they move by block steps only: each of the two
+                    # lowers the objective, so the alternation converges (the horse drag above,
+                    # at lam 2200, step 17: a 6-row cluster held KKT 5.8 for 200 steps, now 56)
+                    bad = S[rows > 0.5 * tol]
+                    frozen = bad if frozen is None else np.union1d(frozen, bad)
                 hist = []
                 continue
             Nrm = X / nx[:, None]
@@ -358,7 +374,13 @@ class GroupSolver:
             step = step.reshape(k, D)
             facts += fresh
             iters += 1
+            fm = None
+            if frozen is not None:
+                fm = np.isin(S, frozen)
+                step[fm] = 0.0
             X_new = self._line_search(QSS, B, X, step, grad, lw)
+            if fm is not None and X_new is not X:
+                X_new, _ = self._drop(QSS, B, X_new, lw, dq, force=fm & (rows > 0.5 * tol))
             if X_new is X:
                 if grel >= 0.5 * unstalled_at:
                     break                        # no descent left: at the floating-point floor
