@@ -429,8 +429,11 @@ class GroupSolver:
         return splu_spd(_hessian(QSS, c, Nrm)).solve(-g), fresh + 1
 
     @staticmethod
-    def _f(QSS, B, X, lw):
-        return float(np.einsum("ij,ij->", X, QSS @ X + 2.0 * B) + np.dot(lw, _row_norms(X)))
+    def _f(QSS, B, X, lw, QX=None, nx=None):
+        """The objective on S; ``QX = QSS @ X`` and ``nx`` (row norms of X) when the caller has them."""
+        QX = QSS @ X if QX is None else QX
+        nx = _row_norms(X) if nx is None else nx
+        return float(np.einsum("ij,ij->", X, QX + 2.0 * B) + np.dot(lw, nx))
 
     def _line_search(self, QSS, B, X, step, grad, lw):
         """Armijo backtracking on the objective; near the optimum, on the gradient.
@@ -440,15 +443,16 @@ class GroupSolver:
         lowers the largest relative gradient is then taken as progress.
         Returns ``X`` itself when no step helps.
         """
-        f0 = self._f(QSS, B, X, lw)
+        QX = QSS @ X
+        nx = _row_norms(X)
+        f0 = self._f(QSS, B, X, lw, QX, nx)
         slope = float(np.einsum("ij,ij->", grad, step))
         # the change f(X + t step) - f(X), computed as a sum of differences: the rows near the
         # rim (norms ~1e-7 of the core's) change f far below its rounding error, so comparing
         # two values of f cannot see their progress (a horse rotation stalled at KKT 0.4 so)
         QD = QSS @ step
         a2 = float(np.einsum("ij,ij->", step, QD))
-        b1 = float(np.einsum("ij,ij->", QSS @ X + B, step)) * 2.0
-        nx = _row_norms(X)
+        b1 = float(np.einsum("ij,ij->", QX + B, step)) * 2.0
         xd = np.einsum("ij,ij->i", X, step)
         dd = np.einsum("ij,ij->i", step, step)
         t = 1.0
@@ -479,13 +483,18 @@ class GroupSolver:
             nx = _row_norms(X)
             if not keep.all() or not np.all(nx > 0):
                 break
-            rows = _row_norms(2.0 * (QSS @ X + B) + (lw / nx)[:, None] * X) / lw
+            rows = self._grad_rows(QSS, B, X, lw)
         return X
 
     @staticmethod
-    def _grad_rel(QSS, B, X, lw):
+    def _grad_rows(QSS, B, X, lw):
+        """Each row's relative gradient ``||2 (Q X + B)_i + lw_i x_i / ||x_i|| || / lw_i`` (no zero rows)."""
         g = 2.0 * (QSS @ X + B) + (lw / _row_norms(X))[:, None] * X
-        return float((_row_norms(g) / lw).max())
+        return _row_norms(g) / lw
+
+    @staticmethod
+    def _grad_rel(QSS, B, X, lw):
+        return float(GroupSolver._grad_rows(QSS, B, X, lw).max())
 
     @staticmethod
     def _drop(QSS, B, X, lw, dq, force=None):
