@@ -292,3 +292,59 @@ def test_the_same_problem_again_returns_the_certified_optimum_without_a_solve():
         local._Base.solve = real
     free = np.setdiff1d(np.arange(len(V)), [0, 9, 300])
     assert kkt_residual(field.E.Q, field.E.w, 3e3, again.u, free) <= 1e-6
+
+
+@pytest.mark.parametrize("energy,discretization", [("biharmonic", "consistent"), ("biharmonic", "paper"),
+                                                   ("harmonic", "consistent")])
+def test_the_exact_path_lands_on_the_optimum(energy, discretization):
+    """Warm solves that follow the whole path one event at a time (solvers/homotopy.py) end on
+    the optimum itself: its certification takes a single solve with nothing to change, and
+    Clarabel on the whole mesh agrees. Moves of p and lam, two handles and a fixed vertex."""
+    from lqh.solvers.local import lam_for_radius
+    V, F = lqh.icosphere(4)
+    field = lqh.LocalizedField(V, F, energy=energy, discretization=discretization, solver="local")
+    backend = field.backend("local")
+    backend.exact_batch = 10 ** 9                # exact from the first continuation step
+    lam = lam_for_radius(field.E, 0, 1.0, 0.45)
+    C, fixed = [0, 40], [7]
+    events = []
+    for p, f in [(1.0, 1.0), (1.03, 1.0), (1.06, 1.0), (1.06, 1.08), (1.04, 1.03), (1.07, 0.97)]:
+        vals = [p, -0.5 * p]
+        res = field.solve(C, vals, lam * f, fixed=fixed, fixed_values=[0.05])
+        assert res.status == "solved", res.message
+        prob = field.problem(C, vals, lam * f, fixed, [0.05])
+        assert_matches_reference(prob, res.u)
+        if len(events) or p != 1.0:
+            assert backend.path_steps > 0
+            if backend.exact_done:
+                assert backend.exact_final_iterations == 1, backend.trace
+                assert [step[1:] for step in backend.trace] == [(0, 0, False)]     # no sign wrong, none entering
+            events.append((backend.exact_events, backend.exact_done))
+        else:
+            events.append(None)
+    done = [e for e in events[1:] if e[1]]
+    assert len(done) >= 4 and sum(e[0] for e in done) >= 20, events     # it really ran, through events
+
+
+def test_the_exact_path_lands_on_the_optimum_on_a_horse_leg():
+    """The case the exact path is for: a ~2k-vertex support around the horse's leg, whose rim
+    is a ring round the leg with tightly coupled events (batches of 1-8 settle). Each 2% step
+    crosses tens of events; every one must land on the optimum (certified in one solve, and
+    by the whole-mesh KKT residual computed independently of the solver)."""
+    from conftest import shared_mesh
+    mesh = lqh.read_mesh(shared_mesh("horse.ply"))
+    field = lqh.LocalizedField(mesh.V, mesh.F, discretization="consistent")
+    backend = field.backend("local")
+    backend.exact_batch = 10 ** 9
+    h = int(np.argmax(np.linalg.norm(mesh.V - mesh.V.mean(axis=0), axis=1)))     # a hoof
+    p, lam = 0.0426, 1805.0                                 # a 2,156-vertex support
+    field.solve([h], [p], lam)
+    free = np.setdiff1d(np.arange(len(mesh.V)), [h])
+    events = []
+    for k in range(1, 7):
+        res = field.solve([h], [p * 1.02 ** k], lam)
+        assert res.status == "solved", res.message
+        assert kkt_residual(field.E.Q, field.E.w, lam, res.u, free) <= 1e-6
+        assert backend.exact_done and backend.exact_final_iterations == 1, backend.trace
+        events.append(backend.exact_events)
+    assert len(res.support) > 2000 and min(events) >= 20, (len(res.support), events)

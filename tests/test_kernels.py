@@ -225,3 +225,38 @@ def test_the_cli_choice_does_not_outlive_the_command(tmp_path, monkeypatch):
     assert main(["deform", "assets/blob.obj", "--handle", "0", "--offset", "0.05", "0", "0",
                  "-o", str(tmp_path / "o.obj")]) == 0
     assert seen == ["numpy", "numba"] and kernels.chosen() == "numba"
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_exact_path_kernels_match_numpy(seed):
+    """The exact path's event search and its rank-one update of the Schur block's inverse."""
+    rng = np.random.default_rng(seed)
+    m = 60
+    inS = rng.random(m) < 0.6
+    sW = np.where(inS, rng.choice([-1.0, 1.0], m), 0.0)
+    bposW = np.where(rng.random(m) < 0.8, rng.integers(0, 50, m), -1).astype(np.int64)
+    Srows = np.flatnonzero(inS)
+    wrows = np.sort(rng.choice(Srows[bposW[Srows] >= 0], 12, replace=False)).astype(np.int64)
+    added = Srows[bposW[Srows] < 0]
+    k = len(added) + 3
+    arow = np.concatenate([added, -np.ones(3, dtype=np.int64)]).astype(np.int64)
+    rng.shuffle(arow)
+    orows = np.sort(rng.choice(np.flatnonzero(~inS), 10, replace=False)).astype(np.int64)
+    orows = np.concatenate([orows, wrows[:2]])          # rows that left stay watched
+    gr = np.repeat(np.arange(len(orows)), 5).astype(np.int64)
+    gc = rng.integers(0, m, len(gr)).astype(np.int64)
+    gv = rng.normal(size=len(gr))
+    XB = rng.normal(size=(len(wrows), 2))
+    Y = rng.normal(size=(k, 2))
+    qc = rng.normal(size=(m, 2))
+    wW = rng.random(m) + 0.5
+    for t, lam0, dlam in ((0.0, 3.0, 0.0), (0.3, 2.0, 0.5), (0.1, 4.0, -0.3)):
+        out = [f(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, dlam, bposW, np.zeros((m, 2)), 6)
+               for f in (JIT.path_next, NP.path_next)]
+        same(tuple(out[0]), tuple(out[1]))
+    H = [rng.normal(size=(9, 9))] * 2
+    H = [H[0].copy(), H[0].copy()]
+    u = rng.normal(size=7)
+    JIT.sym_rank1(H[0], 7, u, 0.3)
+    NP.sym_rank1(H[1], 7, u, 0.3)
+    same(H[0], H[1])

@@ -457,6 +457,118 @@ def group_hessian(indptr, indices, data, V, c, N):
     return out
 
 
+@njit(**_JIT)
+def path_next(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, dlam, bposW, XW, npend):
+    """The exact path's next event after ``t`` (homotopy.py), and the next ``npend`` that need a column.
+
+    ``x = a + t b`` on the watched rows: ``XB`` on those of B (``wrows``),
+    ``Y`` on the added ones (``arow``, J position -> window row, -1 for D).
+    ``g = ga + t gb`` on the watched off-support rows ``orows``, from their
+    rows of Q (``gr`` row in orows, ``gc`` window column, ``gv`` value).
+    ``XW`` is (m, 2) zero scratch, left zero. A row moving the wrong way
+    whose crossing is already past (simultaneous events, rounding) has its
+    event now, at ``t``. Returns (time, window row,
+    new sign (0: leaves), pending rows, pending kinds (True: an added vertex)),
+    time inf when nothing happens before 1.
+    """
+    nr = len(wrows)
+    k = len(arow)
+    na = 0
+    for j in range(k):
+        if arow[j] >= 0:
+            na += 1
+    nx = nr + na
+    rows = np.empty(nx, dtype=np.int64)
+    X = np.empty((nx, 2))
+    for i in range(nr):
+        rows[i] = wrows[i]
+        X[i, 0] = XB[i, 0]
+        X[i, 1] = XB[i, 1]
+    q = nr
+    for j in range(k):
+        if arow[j] >= 0:
+            rows[q] = arow[j]
+            X[q, 0] = Y[j, 0]
+            X[q, 1] = Y[j, 1]
+            q += 1
+    for i in range(nx):
+        if inS[rows[i]]:
+            XW[rows[i], 0] = X[i, 0]
+            XW[rows[i], 1] = X[i, 1]
+    no = len(orows)
+    G = np.zeros((no, 2))
+    for e in range(len(gr)):
+        G[gr[e], 0] += gv[e] * XW[gc[e], 0]
+        G[gr[e], 1] += gv[e] * XW[gc[e], 1]
+    for i in range(nx):
+        XW[rows[i], 0] = 0.0
+        XW[rows[i], 1] = 0.0
+    times = np.full(nx + no, np.inf)
+    signs = np.zeros(no)
+    for i in range(nx):
+        r = rows[i]
+        b = X[i, 1]
+        if inS[r] and b != 0.0 and np.sign(b) == -sW[r]:
+            times[i] = max(-X[i, 0] / b, t)
+    for j in range(no):
+        o = orows[j]
+        if inS[o]:
+            continue
+        ga = 2.0 * (G[j, 0] + qc[o, 0])
+        gb = 2.0 * (G[j, 1] + qc[o, 1])
+        lw0 = lam0 * wW[o]
+        dlw = dlam * wW[o]
+        up = np.inf
+        dn = np.inf
+        if gb > dlw:
+            up = max((lw0 - ga) / (gb - dlw), t)
+        if gb < -dlw:
+            dn = max((-lw0 - ga) / (gb + dlw), t)
+        times[nx + j] = min(up, dn)
+        signs[j] = -1.0 if up <= dn else 1.0
+    best = np.inf
+    ib = -1
+    for i in range(nx + no):
+        if times[i] < best:
+            best = times[i]
+            ib = i
+    # the next npend events that will need a column: leaving rows of B, entering rows not in B
+    cnt = 0
+    for i in range(nx + no):
+        if times[i] <= 1.0 and (i < nr or (i >= nx and bposW[orows[i - nx]] < 0)):
+            cnt += 1
+    idx = np.empty(cnt, dtype=np.int64)
+    tv = np.empty(cnt)
+    cnt = 0
+    for i in range(nx + no):
+        if times[i] <= 1.0 and (i < nr or (i >= nx and bposW[orows[i - nx]] < 0)):
+            idx[cnt] = i
+            tv[cnt] = times[i]
+            cnt += 1
+    order = np.argsort(tv, kind="mergesort")
+    npd = min(npend, cnt)
+    pend_rows = np.empty(npd, dtype=np.int64)
+    pend_add = np.empty(npd, dtype=np.bool_)
+    for q in range(npd):
+        i = idx[order[q]]
+        pend_rows[q] = rows[i] if i < nx else orows[i - nx]
+        pend_add[q] = i >= nx
+    if ib < 0:
+        return np.inf, -1, 0.0, pend_rows, pend_add
+    if ib < nx:
+        return best, rows[ib], 0.0, pend_rows, pend_add
+    return best, orows[ib - nx], signs[ib - nx], pend_rows, pend_add
+
+
+@njit(**_JIT)
+def sym_rank1(H, k, u, alpha):
+    """``H[:k, :k] += alpha u u^T`` in place."""
+    for i in range(k):
+        a = alpha * u[i]
+        for j in range(k):
+            H[i, j] += a * u[j]
+
+
 def warm_up():
     """Compile (or load from the disk cache) every kernel on a tiny problem."""
     B = np.array([0, 2, 3], dtype=np.int64)
@@ -483,3 +595,6 @@ def warm_up():
     guess_region(indptr, indices, np.zeros((4, 3)), S[:1], np.ones(1), np.ones(1), core, pm)
     group_hessian(indptr, indices, np.ones(4), np.ones((4, 3)), np.ones(4), np.ones((4, 3)))
     merge_signed(S, np.ones(3), np.ones(3, dtype=bool), np.zeros(3, dtype=bool), A, np.ones(len(A)))
+    path_next(0.0, np.ones((3, 2)), np.ones((2, 2)), np.array([1, -1], dtype=np.int64), S, core, np.ones(4),
+              e, e, np.ones(1), np.array([2], dtype=np.int64), np.ones((4, 2)), np.ones(4), 1.0, 0.0, S, np.zeros((4, 2)), 4)
+    sym_rank1(np.zeros((3, 3)), 2, np.ones(3), 0.5)

@@ -214,6 +214,47 @@ def kt_times(Kr, Kc, Kv, Z, n1):
     return sp.csr_matrix((Kv, Kr, indptr), shape=(n1, Z.shape[0])) @ Z
 
 
+def path_next(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, dlam, bposW, XW, npend):
+    isA = arow >= 0
+    rows = np.concatenate([wrows, arow[isA]])
+    X = np.vstack([XB, Y[isA]])
+    live = inS[rows]
+    XW[rows[live]] = X[live]
+    no = len(orows)
+    G = np.empty((no, 2))
+    G[:, 0] = np.bincount(gr, weights=gv * XW[gc, 0], minlength=no)
+    G[:, 1] = np.bincount(gr, weights=gv * XW[gc, 1], minlength=no)
+    G = 2.0 * (G + qc[orows])
+    XW[rows] = 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tl = np.maximum(-X[:, 0] / X[:, 1], t)
+        tl = np.where(live & (X[:, 1] != 0.0) & (np.sign(X[:, 1]) == -sW[rows]), tl, np.inf)
+        lw0, dlw = lam0 * wW[orows], dlam * wW[orows]
+        up = (lw0 - G[:, 0]) / (G[:, 1] - dlw)
+        dn = (-lw0 - G[:, 0]) / (G[:, 1] + dlw)
+    off = ~inS[orows]
+    up = np.where(off & (G[:, 1] > dlw), np.maximum(up, t), np.inf)
+    dn = np.where(off & (G[:, 1] < -dlw), np.maximum(dn, t), np.inf)
+    te = np.minimum(up, dn)
+    times = np.concatenate([tl, te])
+    cand = np.concatenate([rows, orows])
+    need = np.concatenate([np.arange(len(rows)) < len(wrows), bposW[orows] < 0])
+    soon = np.flatnonzero(need & (times <= 1.0))
+    soon = soon[np.argsort(times[soon], kind="stable")][:npend]
+    pend_rows, pend_add = cand[soon], soon >= len(rows)
+    if not len(times):
+        return np.inf, -1, 0.0, pend_rows, pend_add
+    i = int(np.argmin(times))
+    if i < len(rows):
+        return float(times[i]), int(rows[i]), 0.0, pend_rows, pend_add
+    j = i - len(rows)
+    return float(times[i]), int(orows[j]), (-1.0 if up[j] <= dn[j] else 1.0), pend_rows, pend_add
+
+
+def sym_rank1(H, k, u, alpha):
+    H[:k, :k] += np.outer(u, alpha * u)
+
+
 def group_hessian(indptr, indices, data, V, c, N):
     out = 2.0 * (_csr(indptr, indices, data) @ V)
     return out + c[:, None] * (V - N * np.einsum("ij,ij->i", N, V)[:, None])

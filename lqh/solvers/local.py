@@ -77,6 +77,7 @@ from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs
 from ._kernels_np import _gather, _positions   # the index-set helpers both kernel versions share
 from .kernels import K
 from .base import Outcome, splu_spd
+from .homotopy import ExactPath, _Abort
 
 # Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh.
 # Measured on the unit sphere (method.md §2 data: lam 4.7e4, p 0.3 gives a
@@ -280,6 +281,14 @@ class LocalBackend:
         # x1.2 38 against 38, x1.5 111 against 25; a 5.5k support: x1.05 0.86 s against 1.5 s,
         # x1.2 2.9 s against 0.9 s). It was 100% in lam and 50% in p.
         self.warm_limit = 0.15
+        # Batch size at or below which a warm solve follows the rest of its path exactly, one
+        # event at a time (homotopy.py); None: never. Small batches mean tightly coupled events
+        # (a horse leg's rim: batches of 1-8, 20 continuation steps for a 2% drag; a blob's stay
+        # at 14-120 in 1-6 steps, where batches are the cheaper way).
+        self.exact_batch = 8
+        self.exact_events = 0         # events the last warm solve followed exactly
+        self.exact_done = False       # ... and whether it reached the end that way
+        self.exact_final_iterations = None   # iterations of its certification (1: it landed on the optimum)
         self._batch = 32              # events per continuation step (adapted, kept across solves)
         self.path_steps = 0           # continuation steps of the last warm solve (0 when cold)
         self._Q = None
@@ -368,6 +377,7 @@ class LocalBackend:
         warm = self._warm
         self._warm = None
         self.path_steps = 0
+        self.exact_events, self.exact_done, self.exact_final_iterations = 0, False, None
         if warm is not None and lam == warm[4] and prob.tol >= warm[5] and np.array_equal(p, warm[3]):
             # the last solve's problem again (a coordinate a paper-mode drag did not change, say):
             # its certified optimum, without a solve
@@ -427,7 +437,32 @@ class LocalBackend:
         self.path_steps = 0
         pred = None
         r = None
+        exact_tried = False
         while it < self.path_iter:
+            if (pred is None and not exact_tried and self.exact_batch is not None
+                    and self._batch <= self.exact_batch
+                    and self._base is not None and self._base.keep_z):
+                # the events are tightly coupled here (batches settle only a few at a time):
+                # follow the rest of the path exactly, one event at a time
+                exact_tried = True
+                ep = ExactPath(self, prob, (S, s, x, p0 + t * dp, lam0 + t * dlam), nzC)
+                try:
+                    S, s = ep.run()
+                except _Abort:
+                    # on from where it stopped, in batches
+                    S, s, x = ep.state_now()
+                    t = t + ep.t * (1 - t)
+                    self.exact_events += ep.events
+                    continue
+                self.exact_events += ep.events
+                self.exact_done = True
+                self.path_steps += 1
+                # let the next solve try batches again, a little larger
+                self._batch = min(self._batch * 1.5, 4096)
+                r = self._run(prob, S, s, p1, lam1, nzC, self.max_iter, safe_ok=True, certify=True)
+                self.exact_final_iterations = r.it
+                r.it, r.nfact = it + r.it, nfact + r.nfact
+                return r
             if pred is None:
                 pred = self._predict(prob, S, s, x, p0 + t * dp, lam0 + t * dlam, p1, lam1, nzC)
                 it += 1
@@ -806,6 +841,8 @@ class _Base:
     #: for supports of 60 to 5,000 vertices (measured on icosphere patches: 0.19 ms
     #: against 1.8 us at 61 vertices, 33 ms against 0.37 ms at 4,921).
     max_new_columns = 64
+    #: memory the kept columns Z may take at most (nb x max_columns doubles)
+    max_z_bytes = 160 * 2 ** 20
 
     def __init__(self, Q, B, pm):
         self.B = B
@@ -818,6 +855,10 @@ class _Base:
         self.is_add = np.zeros(0, dtype=bool)
         self.M = np.zeros((0, 0))                  # T - K^T Q_BB^-1 K over all columns (a view of _Mbuf)
         self._Mbuf = np.zeros((0, 0))
+        # the columns Q_BB^-1 K themselves, for the exact path (homotopy.py), while they fit
+        self.keep_z = self.nb * self.max_columns * 8 <= self.max_z_bytes
+        self._Zbuf = np.zeros((self.nb, 0), order="F")
+        self.Z = self._Zbuf
         self.Kr = [np.zeros(0, dtype=np.int64)]    # per-batch K entries: B position, column (sorted), value
         self.Kc = [np.zeros(0, dtype=np.int64)]
         self.Kv = [np.zeros(0)]
@@ -830,6 +871,7 @@ class _Base:
     def _K_entries(self):
         if self._Kall is None:
             self._Kall = (np.concatenate(self.Kr), np.concatenate(self.Kc), np.concatenate(self.Kv))
+            self.Kr, self.Kc, self.Kv = [self._Kall[0]], [self._Kall[1]], [self._Kall[2]]
         return self._Kall
 
     def _add_columns(self, Q, verts, add):
@@ -882,6 +924,13 @@ class _Base:
             M[cj[old], ci[old]] += v[ok][old]
         self.M = M[:n1, :n1]
         self.ncol = n1
+        if self.keep_z:
+            if n1 > self._Zbuf.shape[1]:
+                buf = np.zeros((nb, len(self._Mbuf)), order="F")
+                buf[:, :n0] = self._Zbuf[:, :n0]
+                self._Zbuf = buf
+            self._Zbuf[:, n0:n1] = Znew
+            self.Z = self._Zbuf[:, :n1]
 
     def _column_of(self, verts):
         """The cached column of each of sorted ``verts`` (-1 when it has none)."""
