@@ -275,6 +275,8 @@ class ExactPath:
     # ----- watched rows --------------------------------------------------------------
     def _watch_support(self, rows):
         """Watch support rows of B (window-local; added rows are watched through J anyway)."""
+        if not len(rows):
+            return
         rows = rows[~self.wt[rows] & (self.bposW[rows] >= 0)]
         if not len(rows):
             return
@@ -287,6 +289,8 @@ class ExactPath:
 
     def _watch_off(self, rows):
         """Watch off-support rows ``rows`` (window-local), and the support rows next to them."""
+        if not len(rows):
+            return
         rows = rows[~self.ot[rows]]
         if not len(rows):
             return
@@ -398,7 +402,7 @@ class ExactPath:
                 self._regrow(v)                  # enters at the window's edge: a larger window
                 win = self.win
                 i = int(np.searchsorted(win.W, v))
-            nbr = _gather(win.Q.indptr, win.Q.indices, None, np.array([i]))[1]
+            nbr = win.Q.indices[win.Q.indptr[i]:win.Q.indptr[i + 1]].astype(np.int64)
             if sg == 0.0:                        # leaves
                 self.inS[i] = False
                 self.sW[i] = 0.0
@@ -406,9 +410,9 @@ class ExactPath:
                     self._add_col(self._column(v, False), 0.0, -1)
                 else:
                     self._remove_col(base._column_of(np.array([v], dtype=np.int64))[0])
-                if win.free[i]:
+                if win.free[i] and not self.ot[i]:
                     self._watch_off(np.array([i]))
-                self._watch_support(nbr[self.inS[nbr]])
+                self._watch_support(nbr[self.inS[nbr] & ~self.wt[nbr]])
             else:                                # enters
                 self.inS[i] = True
                 self.sW[i] = sg
@@ -423,12 +427,13 @@ class ExactPath:
                         self.z += np.outer(base.Z[:, col], dr)
                         self.ktz -= np.outer(base.M[:, col], dr)
                         self.zW = self.z[self.bposW[self.wrows]]
-                    self._watch_support(np.array([i]))
+                    if not self.wt[i]:
+                        self._watch_support(np.array([i]))
                 else:
                     col = self._column(v, True)
                     rj = -self.qc[i] - 0.5 * self.wW[i] * sg * np.array([self.lam0, self.dlam])
                     self._add_col(col, rj, i)
-                self._watch_off(nbr[~self.inS[nbr] & win.free[nbr]])
+                self._watch_off(nbr[~self.inS[nbr] & win.free[nbr] & ~self.ot[nbr]])
             self._since_fresh += 1
             if self._since_fresh >= self.refresh:
                 self._fresh_inverse()

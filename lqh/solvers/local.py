@@ -286,6 +286,8 @@ class LocalBackend:
         # (a horse leg's rim: batches of 1-8, 20 continuation steps for a 2% drag; a blob's stay
         # at 14-120 in 1-6 steps, where batches are the cheaper way).
         self.exact_batch = 8
+        self.exact_probe = 8
+        self._exact_streak = 0
         self.exact_events = 0         # events the last warm solve followed exactly
         self.exact_done = False       # ... and whether it reached the end that way
         self.exact_final_iterations = None   # iterations of its certification (1: it landed on the optimum)
@@ -457,8 +459,11 @@ class LocalBackend:
                 self.exact_events += ep.events
                 self.exact_done = True
                 self.path_steps += 1
-                # let the next solve try batches again, a little larger
-                self._batch = min(self._batch * 1.5, 4096)
+                # the next solves start exact (their batches stay small); every exact_probe-th
+                # tries batches again, in case the region has moved to where events are independent
+                self._exact_streak += 1
+                if self._exact_streak % self.exact_probe == 0:
+                    self._batch = 2 * self.exact_batch + 1
                 r = self._run(prob, S, s, p1, lam1, nzC, self.max_iter, safe_ok=True, certify=True)
                 self.exact_final_iterations = r.it
                 r.it, r.nfact = it + r.it, nfact + r.nfact
