@@ -100,22 +100,12 @@ class ExactPath:
         w = bk._wvec
         self.wW = win.w
         self.C, self.nzC = C, nzC
-        self.qc, cpos, inw = self._window_qc()
-        # r on B (its Q_BC p part from the rows of C: Q is symmetric), with the signs sB
+        cpos = _positions(win.W, C)
         B, nb = base.B, base.nb
-        rc, cc, vc = _gather(Q.indptr, Q.indices, Q.data, C.astype(np.int64))
-        pb = _positions(B, cc)
-        hit = pb >= 0
-        qb0 = np.bincount(pb[hit], weights=vc[hit] * p0[rc[hit]], minlength=nb)
-        qbd = np.bincount(pb[hit], weights=vc[hit] * self.dp[rc[hit]], minlength=nb)
         posS = _positions(B, S)                  # position in B of each S vertex
-        sB = np.zeros(nb)
-        sB[posS[posS >= 0]] = s[posS >= 0]
-        wB = w[B]
-        rB = np.empty((nb, 2), order="F")
-        rB[:, 0] = -qb0 - 0.5 * lam0 * wB * sB
-        rB[:, 1] = -qbd - 0.5 * self.dlam * wB * sB
-        self.wB, self.sB = wB, sB
+        self.sB = np.zeros(nb)                   # the signs r_B is formed with
+        self.sB[posS[posS >= 0]] = s[posS >= 0]
+        self.wB = w[B]
         # window-local support state
         Sl = K.locate(win.W, win.core, S)[0]
         self.inS = np.zeros(m, dtype=bool)
@@ -131,43 +121,79 @@ class ExactPath:
         colA = base._columns(Q, A, True, base._column_of(A))
         colD = base._columns(Q, D, False, base._column_of(D))
         J = np.concatenate([colA, colD]).astype(np.int64)
-        self.z = base.lu.solve(rB)
-        self.ktz = K.kt_times(*base._K_entries(), np.ascontiguousarray(self.z), base.ncol)
-        Al = _positions(win.W, A)
-        rJ = np.zeros((len(J), 2))
-        rJ[:len(A)] = -self.qc[Al] - 0.5 * np.outer(self.wW[Al] * self.sW[Al], [lam0, self.dlam])
         self.J = J.copy()
         self.nj = len(J)
-        self.rJ = rJ
         self.colpos = np.full(max(base.max_columns, base.ncol) + 1, -1, dtype=np.int64)   # column -> in J
         self.colpos[J] = np.arange(len(J))
         self.arow = np.full(len(J), -1, dtype=np.int64)   # J position -> window row of an added vertex
-        self.arow[:len(A)] = Al
+        self.arow[:len(A)] = _positions(win.W, A)
         self._fresh_inverse()
         # watched rows: support rows of B (with their block of Z_J), off-support rows (with
         # their rows of Q); added rows are always watched, through J
         self.wt = np.zeros(m, dtype=bool)
         self.wrows = np.zeros(0, dtype=np.int64)
         self.ZW = _Grow(0, self.nj)
-        self.zW = np.zeros((0, 2))
         self.ot = np.zeros(m, dtype=bool)
         self.orows = np.zeros(0, dtype=np.int64)
         self.og = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+        self.regrown = 0
+        self._path_rhs()
         r, c, _ = _gather(win.Q.indptr, win.Q.indices, None, Sl)
         # off-support rows next to the support or to a non-zero constraint (g moves with p too)
-        nbr = np.unique(np.concatenate([c, _gather(win.Q.indptr, win.Q.indices, None, cpos[inw])[1]]))
+        nbr = np.unique(np.concatenate([c, _gather(win.Q.indptr, win.Q.indices, None, cpos[cpos >= 0])[1]]))
         self._watch_off(nbr[~self.inS[nbr] & win.free[nbr]])
         # rows at a sign interface inside the support (a sign changes only through zero, and
         # then the neighbours of that row are watched as neighbours of an off-support row)
         flip = self.inS[c] & (self.sW[c] != s[r])
         self._watch_support(Sl[r[flip]])
-        self._XW = np.zeros((m, 2))
+        self._rewatch()
+
+    def continues(self, bk, S, s):
+        """True when this path's end is where ``bk`` stands now: same base, window, support and signs."""
+        return (bk._base is self.base and bk._win is self.win and np.array_equal(self.win.W[self.inS], S)
+                and np.array_equal(self.sW[self.inS], s))
+
+    def restart(self, prob, warm):
+        """The next path, from where this one ended (its optimum, certified), to ``prob``.
+
+        The support, the border columns with the Schur block's inverse, and the
+        watched rows carry over; only what depends on the path's two ends is
+        formed again (two triangular solves for z).
+        """
+        S, s, x, p0, lam0 = warm[:5]
+        self.prob = prob
+        self.p0, self.lam0 = p0, lam0
+        self.dp, self.dlam = prob.p - p0, prob.lam - lam0
+        self._path_rhs()
+        self._rewatch()
+
+    def _path_rhs(self):
+        """What depends on the path's ends: Q_WC p, z = Q_BB^-1 r_B, K^T z and r_J, at t = 0 and its rate."""
+        base, Q = self.base, self.Q
+        B, nb = base.B, base.nb
+        self.qc = self._window_qc()[0]
+        # r on B (its Q_BC p part from the rows of C: Q is symmetric)
+        rc, cc, vc = _gather(Q.indptr, Q.indices, Q.data, self.C.astype(np.int64))
+        pb = _positions(B, cc)
+        hit = pb >= 0
+        qb0 = np.bincount(pb[hit], weights=vc[hit] * self.p0[rc[hit]], minlength=nb)
+        qbd = np.bincount(pb[hit], weights=vc[hit] * self.dp[rc[hit]], minlength=nb)
+        rB = np.empty((nb, 2), order="F")
+        rB[:, 0] = -qb0 - 0.5 * self.lam0 * self.wB * self.sB
+        rB[:, 1] = -qbd - 0.5 * self.dlam * self.wB * self.sB
+        self.z = base.lu.solve(rB)
+        self.ktz = K.kt_times(*base._K_entries(), np.ascontiguousarray(self.z), base.ncol)
+        k = self.nj
+        self.rJ = np.zeros((len(self.J), 2))
+        isA = self.arow[:k] >= 0
+        Al = self.arow[:k][isA]
+        self.rJ[:k][isA] = -self.qc[Al] - 0.5 * np.outer(self.wW[Al] * self.sW[Al], [self.lam0, self.dlam])
+        self.zW = self.z[self.bposW[self.wrows]]
+        self._XW = np.zeros((len(self.win.W), 2))
         self.t = 0.0
         self.events = 0
         self.new_columns = 0
-        self.regrown = 0
         self._pending = None
-        self._rewatch()
 
     def _window_qc(self):
         """``Q_WC p`` at both ends of the path, window-local, and the constraints' window positions."""

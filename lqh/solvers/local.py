@@ -288,6 +288,7 @@ class LocalBackend:
         self.exact_batch = 8
         self.exact_probe = 8
         self._exact_streak = 0
+        self._ep = None               # the last exact path, when the next may go on from its end
         self.exact_events = 0         # events the last warm solve followed exactly
         self.exact_done = False       # ... and whether it reached the end that way
         self.exact_final_iterations = None   # iterations of its certification (1: it landed on the optimum)
@@ -447,7 +448,12 @@ class LocalBackend:
                 # the events are tightly coupled here (batches settle only a few at a time):
                 # follow the rest of the path exactly, one event at a time
                 exact_tried = True
-                ep = ExactPath(self, prob, (S, s, x, p0 + t * dp, lam0 + t * dlam), nzC)
+                start = (S, s, x, p0 + t * dp, lam0 + t * dlam)
+                ep, self._ep = self._ep, None
+                if ep is not None and ep.continues(self, S, s):
+                    ep.restart(prob, start)          # on from the last exact path's end
+                else:
+                    ep = ExactPath(self, prob, start, nzC)
                 try:
                     S, s = ep.run()
                 except _Abort:
@@ -466,6 +472,8 @@ class LocalBackend:
                     self._batch = 2 * self.exact_batch + 1
                 r = self._run(prob, S, s, p1, lam1, nzC, self.max_iter, safe_ok=True, certify=True)
                 self.exact_final_iterations = r.it
+                if r.status == "solved" and r.it == 1:
+                    self._ep = ep                    # it landed: the next path can start from it
                 r.it, r.nfact = it + r.it, nfact + r.nfact
                 return r
             if pred is None:
