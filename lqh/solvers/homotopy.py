@@ -16,15 +16,24 @@ solution is ``x_B = z - Z_J y`` with ``H y = top``, ``H = M[J, J]`` the
 Schur block of the border columns J, and ``z = Q_BB^-1 r_B``. Everything is
 affine in ``t`` (``r`` is), so two right-hand sides carry the whole path.
 An event adds or removes one border column: ``H^-1`` is kept explicitly
-and bordered or downdated in ``O(|J|^2)``, and ``x`` is needed only on the
-*watched* rows, the support's rows next to an off-support row (for ``g``
-there) and the added vertices, which is a product with a ``|watch| x |J|``
-block of Z. No sparse triangular solve is needed, except once per vertex
-that first joins the border (its column ``Z_j``).
+and bordered or downdated in ``O(|J|^2)`` (and formed afresh every 64
+events), and ``x`` is needed only on the *watched* rows, which is a product
+with a ``|watch| x |J|`` block of Z. No sparse triangular solve is needed,
+except once per vertex that first joins the border (its column ``Z_j``,
+computed with the next few predicted to follow, in one multi-column solve).
 
-Rows deep in the support are not watched. A core value crossing zero in a
-small step is not expected; if one does, or anything else goes wrong, the
-certification at the end sees it and PDAS corrects from there.
+Watched are: the support's rows next to an off-support row (for ``g``
+there, and they are where the support changes), rows at a sign interface
+inside the support, the added vertices, and rows the current direction
+takes near zero (found with a product with all of ``Z_J`` every 64
+events: small values deep inside the support cross zero too, 1e-6 of the
+largest on the horse's leg); off-support rows next to the support or to a
+non-zero constraint. Events that fall together (on symmetric meshes,
+several at one time) are caught up at the current time rather than lost
+to rounding. A vertex entering at the window's edge grows the window.
+Anything missed shows at the end: the certification sees it and PDAS
+corrects from there (tests check that nothing is: the end point is
+certified in one iteration with nothing to change).
 """
 from __future__ import annotations
 
@@ -35,13 +44,13 @@ from .kernels import K
 
 
 class _Abort(Exception):
-    """The path cannot go on here (a vertex enters at the window's edge, too many events)."""
+    """The path is too long to follow one event at a time (the batched path goes on from here)."""
 
 
 class _Grow:
     """A dense block with rows and columns appended, and columns removed by swapping in the last."""
 
-    def __init__(self, nr, nc, width=2):
+    def __init__(self, nr, nc):
         self.buf = np.zeros((max(nr, 16), max(nc, 16)))
         self.nr, self.nc = nr, nc
 
@@ -366,6 +375,8 @@ class ExactPath:
         n0 = base.ncol
         base._add_columns(self.Q, verts, add)
         self.new_columns += len(verts)
+        if base.ncol > len(self.colpos):               # past the cache's usual size, within one path
+            self.colpos = np.concatenate([self.colpos, np.full(base.ncol, -1, dtype=np.int64)])
         Kr, Kc, Kv = base._K_entries()
         sel = Kc >= n0
         new = np.zeros((len(verts), 2))

@@ -35,7 +35,9 @@ Warm solves (the same constraint set, new values or ``lam``) follow the
 straight path from the previous optimum in ``(p, lam)``, where the optimum
 is piecewise linear: events (a vertex leaving or entering) are predicted
 from one solve and applied in adaptive batches, each corrected by PDAS
-(:meth:`LocalBackend._continue`).
+(:meth:`LocalBackend._continue`). Where the events are so tightly coupled
+that batches settle only a few at a time, the rest of the path is followed
+exactly, one event at a time (:mod:`lqh.solvers.homotopy`).
 
 PDAS converges fast from a good guess. Far from it, the rim of a biharmonic
 support churns: its outer band has the opposite sign and values ~1e-3 of the
@@ -429,9 +431,14 @@ class LocalBackend:
         tens of rim vertices; applying them all at once makes PDAS
         overshoot, while batches of a few tens settle in one or two solves.
         ``K`` adapts (and is kept across solves): halved when the corrector
-        does not settle, grown when it settles at once. Only the end point
-        is certified; if the path stalls, the full method (PDAS, then
-        feature-sign search) takes over from the last optimum reached.
+        does not settle, grown when it settles at once. When K falls to
+        ``exact_batch`` (8), the events are coupled so tightly (a horse leg's
+        rim) that the exact homotopy of :mod:`lqh.solvers.homotopy` is the
+        cheaper way: it follows the rest of the path one event at a time,
+        from the last optimum reached, and lands on the end's optimum. Only
+        the end point is certified; if the path stalls, the full method
+        (PDAS, then feature-sign search) takes over from the last optimum
+        reached.
         """
         S, s, x, p0, lam0 = warm[:5]
         p1, lam1 = prob.p, prob.lam
