@@ -348,3 +348,39 @@ def test_the_exact_path_lands_on_the_optimum_on_a_horse_leg():
         assert backend.exact_done and backend.exact_final_iterations == 1, backend.trace
         events.append(backend.exact_events)
     assert len(res.support) > 2000 and min(events) >= 20, (len(res.support), events)
+
+
+def test_the_exact_path_through_window_regrowth_and_a_full_column_cache(monkeypatch):
+    """A window of one ring of Q (every entering vertex is at its edge, so the window grows on the
+    way) and a column cache of 24 (the path passes it; the base is refactored after): the
+    path still lands on the optimum, which Clarabel confirms."""
+    from lqh.solvers import homotopy, local
+    monkeypatch.setattr(local._Base, "max_columns", 24)
+    regrown = []
+    real = homotopy.ExactPath._regrow
+
+    def counting(self, v):
+        regrown.append(v)
+        return real(self, v)
+    monkeypatch.setattr(homotopy.ExactPath, "_regrow", counting)
+    columns = []
+    real_column = homotopy.ExactPath._column
+
+    def recording(self, v, add):
+        col = real_column(self, v, add)
+        columns.append(self.base.ncol)
+        return col
+    monkeypatch.setattr(homotopy.ExactPath, "_column", recording)
+    V, F = lqh.icosphere(4)
+    field = lqh.LocalizedField(V, F, solver="local")
+    backend = field.backend("local")
+    backend.exact_batch = 10 ** 9
+    backend.margin = 1
+    lam = lam_for_radius(field.E, 0, 1.0, 0.8)             # a ~340-vertex support
+    for p in (1.0, 1.05, 1.1, 1.15):
+        res = field.solve([0], [p], lam)
+        assert res.status == "solved", res.message
+        assert_matches_reference(field.problem([0], [p], lam), res.u)
+        if p > 1.0:
+            assert backend.exact_done and backend.exact_final_iterations == 1, backend.trace
+    assert regrown and max(columns) > 30, (regrown, columns)         # past the column map's first size
