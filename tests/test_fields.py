@@ -384,3 +384,39 @@ def test_the_exact_path_through_window_regrowth_and_a_full_column_cache(monkeypa
         if p > 1.0:
             assert backend.exact_done and backend.exact_final_iterations == 1, backend.trace
     assert regrown and max(columns) > 30, (regrown, columns)         # past the column map's first size
+
+
+def test_a_superseded_exact_path_stops_and_leaves_nothing_half_done():
+    """The app's worker cancels a solve that a newer drag superseded; the exact path checks
+    every 16 events, and the next solve starts afresh."""
+    from lqh.errors import Cancelled
+    from lqh.solvers import homotopy
+    V, F = lqh.icosphere(4)
+    field = lqh.LocalizedField(V, F, solver="local")
+    backend = field.backend("local")
+    backend.exact_batch = 10 ** 9
+    lam = lam_for_radius(field.E, 0, 1.0, 0.6)
+    field.solve([0], [1.0], lam)
+    field.solve([0], [1.05], lam)
+    assert backend.exact_done and backend._ep is not None
+    calls = []
+    field.should_stop = lambda: calls.append(1) or len(calls) > 1      # at the path's second check
+    events = []
+    real = homotopy.ExactPath.run
+
+    def run(self):
+        try:
+            return real(self)
+        finally:
+            events.append(self.events)
+    homotopy.ExactPath.run = run
+    try:
+        with pytest.raises(Cancelled):
+            field.solve([0], [1.15], lam)
+    finally:
+        homotopy.ExactPath.run = real
+    assert len(calls) == 2 and events == [16], (calls, events)          # inside the path
+    field.should_stop = None
+    res = field.solve([0], [1.15], lam)
+    assert res.status == "solved"
+    assert_matches_reference(field.problem([0], [1.15], lam), res.u)

@@ -430,6 +430,10 @@ class ExactPath:
                 break
             if self.events >= self.max_events:
                 raise _Abort("too many events")
+            stop = self.bk.should_stop
+            if stop is not None and self.events % 16 == 0 and stop():
+                from ..errors import Cancelled
+                raise Cancelled("the solve was superseded by a newer request")
             t, i, sg = ev
             self.t = t
             self.events += 1
