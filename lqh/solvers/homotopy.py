@@ -44,7 +44,8 @@ from .kernels import K
 
 
 class _Abort(Exception):
-    """The path is too long to follow one event at a time (the batched path goes on from here)."""
+    """The path cannot be followed one event at a time from here (too long, or a singular
+    border): the batched path goes on from the last optimum reached."""
 
 
 class _Grow:
@@ -259,7 +260,10 @@ class ExactPath:
         cap = max(2 * k, 64)
         self.Hbuf = np.zeros((cap, cap))
         if k:
-            self.Hbuf[:k, :k] = np.linalg.inv(self.base.M[np.ix_(J, J)])
+            try:
+                self.Hbuf[:k, :k] = np.linalg.inv(self.base.M[np.ix_(J, J)])
+            except np.linalg.LinAlgError:
+                raise _Abort("a singular Schur block") from None
         self._since_fresh = 0
 
     def _add_col(self, col, rj, arow):
@@ -278,7 +282,10 @@ class ExactPath:
         H = self.Hbuf
         h = M[J, col]
         u = H[:k, :k] @ h
-        delta = M[col, col] - h @ u
+        hu = h @ u
+        delta = M[col, col] - hu
+        if not abs(delta) > 1e-13 * (abs(M[col, col]) + abs(hu)):
+            raise _Abort("a singular border")            # (cancellation: the support system is singular)
         K.sym_rank1(H, k, u, 1.0 / delta)
         H[:k, k] = H[k, :k] = -u / delta
         H[k, k] = 1.0 / delta

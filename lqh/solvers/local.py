@@ -315,6 +315,7 @@ class LocalBackend:
             self._key = prob.key
             self._win = None
             self._warm = None
+            self._ep = None
 
     def _window(self, S, nzC):
         """The current window if it still holds ``S`` and the non-zero constraints, else a new one."""
@@ -401,6 +402,7 @@ class LocalBackend:
                 # scaling-law guess is the better start
                 warm = None
         if warm is None:
+            self._ep = None
             S, s = self._guess(prob)
             r = self._run(prob, S, s, p, lam, nzC, self.max_iter, safe_ok=True, certify=True)
         else:
@@ -457,10 +459,13 @@ class LocalBackend:
                 exact_tried = True
                 start = (S, s, x, p0 + t * dp, lam0 + t * dlam)
                 ep, self._ep = self._ep, None
-                if ep is not None and ep.continues(self, S, s):
-                    ep.restart(prob, start)          # on from the last exact path's end
-                else:
-                    ep = ExactPath(self, prob, start, nzC)
+                try:
+                    if ep is not None and ep.continues(self, S, s):
+                        ep.restart(prob, start)      # on from the last exact path's end
+                    else:
+                        ep = ExactPath(self, prob, start, nzC)
+                except _Abort:
+                    continue                         # (a singular border) on in batches
                 try:
                     S, s = ep.run()
                 except _Abort:
