@@ -420,3 +420,35 @@ def test_a_superseded_exact_path_stops_and_leaves_nothing_half_done():
     res = field.solve([0], [1.15], lam)
     assert res.status == "solved"
     assert_matches_reference(field.problem([0], [1.15], lam), res.u)
+
+
+def test_a_singular_border_in_the_exact_path_hands_over_to_the_batched_path(monkeypatch):
+    """Fault injection: the Schur block's inverse fails (singular) when the exact path starts
+    and, in a second run, in the middle of the path. The batched path goes on; the result is
+    the certified optimum."""
+    from lqh.solvers import homotopy
+    V, F = lqh.icosphere(4)
+    lam = lam_for_radius(lqh.LocalizedField(V, F).E, 0, 1.0, 0.6)
+    for fail_at in (0, 1):
+        field = lqh.LocalizedField(V, F, solver="local")
+        backend = field.backend("local")
+        backend.exact_batch = 10 ** 9
+        homotopy.ExactPath.refresh = 4 if fail_at else 64
+        field.solve([0], [1.0], lam)
+        calls = []
+        real_inv = np.linalg.inv
+
+        def singular(a):
+            calls.append(1)
+            if len(calls) > fail_at:
+                raise np.linalg.LinAlgError("Singular matrix")
+            return real_inv(a)
+        monkeypatch.setattr(homotopy.np.linalg, "inv", singular)
+        try:
+            res = field.solve([0], [1.1], lam)
+        finally:
+            monkeypatch.setattr(homotopy.np.linalg, "inv", real_inv)
+            homotopy.ExactPath.refresh = 64
+        assert len(calls) > fail_at and not backend.exact_done
+        assert res.status == "solved", res.message
+        assert_matches_reference(field.problem([0], [1.1], lam), res.u)
