@@ -217,6 +217,29 @@ def test_local_and_osqp_agree(case):
     np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-6 * scale)
 
 
+@given(problems(), st.lists(st.tuples(st.floats(0.9, 1.1), st.floats(0.93, 1.07)), min_size=2, max_size=5),
+       st.booleans())
+def test_warm_sequences_on_either_path_are_certified(case, moves, exact):
+    """Warm solves after small moves of the values and of lam, with the batched path or with the
+    exact path (solvers/homotopy.py) from the first step; every result the certified optimum,
+    and after an exact path the certification finds nothing to change."""
+    V, F, H, vals, energy, disc, lam = case
+    field = lqh.LocalizedField(V, F, energy=energy, discretization=disc)
+    backend = field.backend("local")
+    if exact:
+        backend.exact_batch = 10 ** 9
+    res = solve_or_lqh_error(field, H, vals, lam, solver="local")
+    assume(res is not None and res.status == "solved")
+    for fp, fl in moves:
+        vals, lam = vals * fp, lam * fl
+        res = solve_or_lqh_error(field, H, vals, lam, solver="local")
+        assert res is not None
+        check_certified(res, field.E, V, F, H, vals, lam)
+        assert res.ok, res.message
+        if backend.exact_done:
+            assert backend.exact_final_iterations == 1 and backend.trace[-1][1:] == (0, 0, False)
+
+
 # ---------------------------------------------------------------------------
 # deformation
 # ---------------------------------------------------------------------------
