@@ -16,7 +16,9 @@ size at the first and the last step). Rows:
 * ``rotate``: the group solver, a 2% change of a 20 degree rotation of a
   small handle region (not collinear, so no scalar reduction).
 
-Columns: the cold first solve, the median and worst warm step, and the
+Columns: the cold first solve, the median and worst warm step, the events
+per step the warm solves followed one at a time (the exact path of
+:mod:`lqh.solvers.homotopy`; 0 where the batched path sufficed), and the
 lower bound measured in the same run (one SuperLU factor-and-solve of the
 support-sized system; three for ``paper``), with ratios. The target of
 issue 4 is a warm step of at most 16 ms.
@@ -75,7 +77,7 @@ def bench_mesh(name, V, F, steps=20, support=2000, log=print):
 
     def drag(label, mode, kw, rot=None, handles=None):
         d = Deformer(V, F, mode=mode, E=E).set_handles([handles if handles is not None else [h]])
-        ts, solves, first = [], 0, 0
+        ts, solves, first, exact = [], 0, 0, 0
         res = None
         for k in range(steps + 1):
             o = off * 1.02 ** k
@@ -84,6 +86,8 @@ def bench_mesh(name, V, F, steps=20, support=2000, log=print):
             res = d.deform(offsets=[o], rotations=rots, **kw)
             ts.append(time.perf_counter() - t)
             solves += res.solves if k else 0
+            if k:                       # events the warm solves followed exactly (solvers/homotopy.py)
+                exact += sum(getattr(f._backends.get("local"), "exact_events", 0) for f in d._fields.values())
             if k == 0:
                 first = len(res.support)
             if not res.ok:
@@ -95,6 +99,7 @@ def bench_mesh(name, V, F, steps=20, support=2000, log=print):
                      "support": int(len(res.support)),
                      "cold_ms": ts[0] * 1e3, "warm_median_ms": float(np.median(warm) * 1e3),
                      "warm_max_ms": float(warm.max() * 1e3), "solves_per_step": solves / steps,
+                     "exact_events_per_step": exact / steps,
                      "lower_bound_ms": lb * 1e3, "warm_over_bound": float(np.median(warm) / lb),
                      "status": res.status})
         log(f"  {label}: warm median {np.median(warm) * 1e3:.1f} ms")
@@ -111,15 +116,17 @@ def bench_mesh(name, V, F, steps=20, support=2000, log=print):
 
 def format_table(rows):
     head = (f"{'mesh':12s} {'#V':>7s} {'run':22s} {'support':>11s} {'cold':>8s} {'warm med':>9s} {'warm max':>9s} "
-            f"{'solves/step':>11s} {'bound':>7s} {'warm/bound':>10s}")
+            f"{'solves/step':>11s} {'exact ev':>8s} {'bound':>7s} {'warm/bound':>10s}")
     lines = [head, "-" * len(head)]
     for r in rows:
         sup = f"{r['support_first']:,}-{r['support']:,}"
         lines.append(f"{r['mesh'][:12]:12s} {r['n_vertices']:7,d} {r['run']:22s} {sup:>11s} "
                      f"{r['cold_ms']:7.0f}ms {r['warm_median_ms']:8.1f}ms {r['warm_max_ms']:8.1f}ms "
-                     f"{r['solves_per_step']:11.2f} {r['lower_bound_ms']:6.1f}ms {r['warm_over_bound']:10.2f}")
-    lines.append("warm = one drag step (offset +2%); bound = one SuperLU factor+solve of the final support system "
-                 "(x3 for paper); target: warm <= 16 ms")
+                     f"{r['solves_per_step']:11.2f} {r['exact_events_per_step']:8.0f} {r['lower_bound_ms']:6.1f}ms "
+                     f"{r['warm_over_bound']:10.2f}")
+    lines.append("warm = one drag step (offset +2%); exact ev = events per step followed one at a time (the exact "
+                 "path, where events are tightly coupled); bound = one SuperLU factor+solve of the final support "
+                 "system (x3 for paper); target: warm <= 16 ms")
     return "\n".join(lines)
 
 

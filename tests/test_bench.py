@@ -170,6 +170,8 @@ def test_deform_bench_rows_on_a_small_mesh():
         assert r["support"] > 0 and r["warm_median_ms"] > 0 and r["lower_bound_ms"] > 0
     assert rows[2]["solves_per_step"] == 0 and rows[3]["solves_per_step"] == 0   # no solve per drag step
     assert rows[1]["solves_per_step"] == 3
+    assert rows[2]["exact_events_per_step"] == rows[3]["exact_events_per_step"] == 0   # and no path
+    assert all(r["exact_events_per_step"] >= 0 for r in rows) and "exact ev" in format_table(rows)
     # lam is calibrated to the support size asked for, at the drag's middle step (an area-share
     # radius once gave the horse half the support it named)
     g = rows[0]
