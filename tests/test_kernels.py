@@ -229,7 +229,7 @@ def test_the_cli_choice_does_not_outlive_the_command(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("seed", range(6))
 def test_exact_path_kernels_match_numpy(seed):
-    """The exact path's event search and its rank-one update of the Schur block's inverse."""
+    """The exact path's event search."""
     rng = np.random.default_rng(seed)
     m = 60
     inS = rng.random(m) < 0.6
@@ -254,9 +254,62 @@ def test_exact_path_kernels_match_numpy(seed):
         out = [f(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, dlam, bposW, np.zeros((m, 2)), 6)
                for f in (JIT.path_next, NP.path_next)]
         same(tuple(out[0]), tuple(out[1]))
-    H = [rng.normal(size=(9, 9))] * 2
-    H = [H[0].copy(), H[0].copy()]
-    u = rng.normal(size=7)
-    JIT.sym_rank1(H[0], 7, u, 0.3)
-    NP.sym_rank1(H[1], 7, u, 0.3)
-    same(H[0], H[1])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_exact_update_compiled_matches_uncompiled(seed):
+    """The exact path's state update (one source, _exact_apply.py) gives the same state compiled
+    and uncompiled, through watch calls and the four kinds of event."""
+    import copy
+    import scipy.sparse as sp
+    rng = np.random.default_rng(seed)
+    m, nb, ncol = 30, 20, 12
+    A = sp.random(m, m, density=0.15, random_state=seed, format="csr")
+    A = (A + A.T + sp.identity(m)).tocsr()
+    A.sort_indices()
+    inS = rng.random(m) < 0.6
+    sW = np.where(inS, rng.choice([-1.0, 1.0], m), 0.0)
+    bposW = np.full(m, -1, dtype=np.int64)
+    inB = np.flatnonzero(rng.random(m) < 0.7)[:nb]
+    bposW[inB] = np.arange(len(inB))
+    G = rng.normal(size=(ncol, ncol))
+    M = G @ G.T + ncol * np.eye(ncol)
+    cap = 8
+    J = np.zeros(cap, dtype=np.int64)
+    J[:2] = [0, 1]
+    colpos = np.full(ncol, -1, dtype=np.int64)
+    colpos[[0, 1]] = [0, 1]
+    H = np.zeros((cap, cap))
+    H[:2, :2] = np.linalg.inv(M[:2, :2])
+    state = dict(inS=inS, sW=sW, wt=np.zeros(m, dtype=bool), ot=np.zeros(m, dtype=bool), bposW=bposW,
+                 wbuf=np.zeros(m, dtype=np.int64), ZWb=np.zeros((m, cap)), zWb=np.zeros((m, 2)),
+                 obuf=np.zeros(m, dtype=np.int64), grb=np.zeros(A.nnz, dtype=np.int64),
+                 gcb=np.zeros(A.nnz, dtype=np.int64), gvb=np.zeros(A.nnz), J=J, rJ=np.zeros((cap, 2)),
+                 arow=np.full(cap, -1, dtype=np.int64), colpos=colpos, H=H, M=M,
+                 Z=np.asfortranarray(rng.normal(size=(nb, ncol))), z=rng.normal(size=(nb, 2)),
+                 ktz=rng.normal(size=(ncol, 2)), sB=rng.choice([-1.0, 0.0, 1.0], nb), wB=rng.random(nb) + 0.5,
+                 cnt=np.array([2, 0, 0, 0], dtype=np.int64))
+    order = list(state)
+    runs = [copy.deepcopy(state), copy.deepcopy(state)]
+    off = np.flatnonzero(~inS)
+    sup_b = np.flatnonzero(inS & (bposW >= 0))
+    off_a = off[bposW[off] < 0]
+    e = np.zeros(0, dtype=np.int64)
+    calls = [(2, -1, 0.0, -1, 0.0, 0.0, off[:4].astype(np.int64)),
+             (1, -1, 0.0, -1, 0.0, 0.0, sup_b[:3].astype(np.int64)),
+             (0, int(sup_b[-1]), 0.0, 2, 0.0, 0.0, e)]              # a row of B leaves: column 2 joins
+    if len(off_a):
+        calls.append((0, int(off_a[0]), 1.0, 3, 0.3, -0.1, e))      # a new vertex enters: column 3
+        calls.append((0, int(off_a[0]), 0.0, 3, 0.0, 0.0, e))       # and leaves again: column 3 goes
+    calls.append((0, int(sup_b[-1]), -1.0, 2, 0.0, 0.0, e))         # the row of B comes back
+    for call in calls:
+        outs = [f(*call, 1.5, 0.2, A.indptr, A.indices, A.data, np.ones(m, dtype=bool),
+                  *[st[k] for k in order]) for f, st in ((JIT.exact_update, runs[0]), (NP.exact_update, runs[1]))]
+        assert outs[0] == outs[1] == 0
+        for k in order:
+            same(runs[0][k], runs[1][k])
+    assert runs[0]["cnt"][1] > 0 and runs[0]["cnt"][2] > 0            # rows were watched
+    # and the Schur inverse is still the inverse of M on the border
+    k = runs[0]["cnt"][0]
+    Jk = runs[0]["J"][:k]
+    np.testing.assert_allclose(runs[0]["H"][:k, :k] @ M[np.ix_(Jk, Jk)], np.eye(k), atol=1e-9)

@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ._exact_apply import exact_update as _exact_update_py
+
 _JIT = dict(cache=True, nogil=True, boundscheck=False)
 
 
@@ -560,13 +562,28 @@ def path_next(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, d
     return best, orows[ib - nx], signs[ib - nx], pend_rows, pend_add
 
 
-@njit(**_JIT)
-def sym_rank1(H, k, u, alpha):
-    """``H[:k, :k] += alpha u u^T`` in place."""
-    for i in range(k):
-        a = alpha * u[i]
-        for j in range(k):
-            H[i, j] += a * u[j]
+# the exact path's state update: one source for both kernel sets (see _exact_apply.py)
+exact_update = njit(**_JIT)(_exact_update_py)
+
+
+def _warm_exact_update():
+    """One event on a 4-vertex chain, and both watch modes (compiles exact_update)."""
+    Qp = np.array([0, 2, 5, 8, 10], dtype=np.int32)
+    Qi = np.array([0, 1, 0, 1, 2, 1, 2, 3, 2, 3], dtype=np.int32)
+    Qx = np.array([2.0, -1, -1, 2, -1, -1, 2, -1, -1, 2])
+    on = np.ones(4, dtype=bool)
+    inS = np.array([True, True, False, False])
+    args = (1.0, 0.0, Qp, Qi, Qx, on, inS, np.array([1.0, 1, 0, 0]), np.zeros(4, dtype=bool),
+            np.zeros(4, dtype=bool), np.array([0, 1, -1, -1], dtype=np.int64), np.zeros(4, dtype=np.int64),
+            np.zeros((4, 4)), np.zeros((4, 2)), np.zeros(4, dtype=np.int64), np.zeros(10, dtype=np.int64),
+            np.zeros(10, dtype=np.int64), np.zeros(10), np.zeros(4, dtype=np.int64), np.zeros((4, 2)),
+            np.full(4, -1, dtype=np.int64), np.full(4, -1, dtype=np.int64), np.zeros((4, 4)),
+            np.eye(4), np.asfortranarray(np.eye(2, 4)), np.zeros((2, 2)), np.zeros((4, 2)), np.zeros(2),
+            np.ones(2), np.zeros(4, dtype=np.int64))
+    e = np.zeros(0, dtype=np.int64)
+    exact_update(2, -1, 0.0, -1, 0.0, 0.0, np.array([2], dtype=np.int64), *args)
+    exact_update(1, -1, 0.0, -1, 0.0, 0.0, np.array([0], dtype=np.int64), *args)
+    exact_update(0, 2, 1.0, 0, 0.0, 0.0, e, *args)
 
 
 def warm_up():
@@ -597,4 +614,4 @@ def warm_up():
     merge_signed(S, np.ones(3), np.ones(3, dtype=bool), np.zeros(3, dtype=bool), A, np.ones(len(A)))
     path_next(0.0, np.ones((3, 2)), np.ones((2, 2)), np.array([1, -1], dtype=np.int64), S, core, np.ones(4),
               e, e, np.ones(1), np.array([2], dtype=np.int64), np.ones((4, 2)), np.ones(4), 1.0, 0.0, S, np.zeros((4, 2)), 4)
-    sym_rank1(np.zeros((3, 3)), 2, np.ones(3), 0.5)
+    _warm_exact_update()

@@ -10,6 +10,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from . import _exact_apply
+
+# the exact path's state update: the same source runs compiled in _kernels
+exact_update = _exact_apply.exact_update
+
 
 def _positions(keys, items):
     """Position of each of ``items`` in the sorted array ``keys`` (-1 when absent)."""
@@ -251,8 +256,6 @@ def path_next(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, d
     return float(times[i]), int(orows[j]), (-1.0 if up[j] <= dn[j] else 1.0), pend_rows, pend_add
 
 
-def sym_rank1(H, k, u, alpha):
-    H[:k, :k] += np.outer(u, alpha * u)
 
 
 def group_hessian(indptr, indices, data, V, c, N):

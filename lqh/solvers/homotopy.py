@@ -42,45 +42,12 @@ import numpy as np
 from ._kernels_np import _gather, _positions
 from .kernels import K
 
+_EMPTY = np.zeros(0, dtype=np.int64)
+
 
 class _Abort(Exception):
     """The path cannot be followed one event at a time from here (too long, or a singular
     border): the batched path goes on from the last optimum reached."""
-
-
-class _Grow:
-    """A dense block with rows and columns appended, and columns removed by swapping in the last."""
-
-    def __init__(self, nr, nc):
-        self.buf = np.zeros((max(nr, 16), max(nc, 16)))
-        self.nr, self.nc = nr, nc
-
-    def view(self):
-        return self.buf[:self.nr, :self.nc]
-
-    def _fit(self, nr, nc):
-        R, C = self.buf.shape
-        if nr > R or nc > C:
-            buf = np.zeros((max(nr, 2 * R), max(nc, 2 * C)))
-            buf[:self.nr, :self.nc] = self.view()
-            self.buf = buf
-
-    def add_rows(self, rows):
-        k = len(rows)
-        self._fit(self.nr + k, self.nc)
-        self.buf[self.nr:self.nr + k, :self.nc] = rows
-        self.nr += k
-
-    def add_col(self, col):
-        self._fit(self.nr, self.nc + 1)
-        self.buf[:self.nr, self.nc] = col
-        self.nc += 1
-
-    def remove_col(self, q):
-        last = self.nc - 1
-        if q != last:
-            self.buf[:self.nr, q] = self.buf[:self.nr, last]
-        self.nc -= 1
 
 
 class ExactPath:
@@ -131,21 +98,23 @@ class ExactPath:
         colA = base._columns(Q, A, True, base._column_of(A))
         colD = base._columns(Q, D, False, base._column_of(D))
         J = np.concatenate([colA, colD]).astype(np.int64)
-        self.J = J.copy()
-        self.nj = len(J)
-        self.colpos = np.full(max(base.max_columns, base.ncol) + 1, -1, dtype=np.int64)   # column -> in J
-        self.colpos[J] = np.arange(len(J))
-        self.arow = np.full(len(J), -1, dtype=np.int64)   # J position -> window row of an added vertex
+        nj = len(J)
+        self.cnt = np.array([nj, 0, 0, 0], dtype=np.int64)   # [nj, watched support, watched off, Q entries]
+        cap = max(2 * nj, 64)
+        self.J = np.zeros(cap, dtype=np.int64)
+        self.J[:nj] = J
+        self.rJ = np.zeros((cap, 2))
+        self.arow = np.full(cap, -1, dtype=np.int64)      # J position -> window row of an added vertex
         self.arow[:len(A)] = _positions(win.W, A)
+        self.Hbuf = np.zeros((cap, cap))
+        self.colpos = np.full(max(base.max_columns, base.ncol) + 1, -1, dtype=np.int64)   # column -> in J
+        self.colpos[J] = np.arange(nj)
         self._fresh_inverse()
         # watched rows: support rows of B (with their block of Z_J), off-support rows (with
         # their rows of Q); added rows are always watched, through J
         self.wt = np.zeros(m, dtype=bool)
-        self.wrows = np.zeros(0, dtype=np.int64)
-        self.ZW = _Grow(0, self.nj)
         self.ot = np.zeros(m, dtype=bool)
-        self.orows = np.zeros(0, dtype=np.int64)
-        self.og = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+        self._buffers(m, len(win.Q.data), cap)
         self.regrown = 0
         self._path_rhs()
         r, c, _ = _gather(win.Q.indptr, win.Q.indices, None, Sl)
@@ -162,6 +131,62 @@ class ExactPath:
         """True when this path's end is where ``bk`` stands now: same base, window, support and signs."""
         return (bk._base is self.base and bk._win is self.win and np.array_equal(self.win.W[self.inS], S)
                 and np.array_equal(self.sW[self.inS], s))
+
+    # ----- state in arrays with spare capacity (updated by K.exact_update) ------------------
+    @property
+    def nj(self):
+        return int(self.cnt[0])
+
+    @property
+    def wrows(self):
+        return self.wbuf[:self.cnt[1]]
+
+    @property
+    def orows(self):
+        return self.obuf[:self.cnt[2]]
+
+    @property
+    def og(self):
+        n = self.cnt[3]
+        return self.grb[:n], self.gcb[:n], self.gvb[:n]
+
+    def _buffers(self, m, nnz, cap):
+        """Watched-row buffers for a window of m rows and nnz entries (they never hold more)."""
+        self.wbuf = np.zeros(m, dtype=np.int64)
+        self.ZWb = np.zeros((m, cap))
+        self.zWb = np.zeros((m, 2))
+        self.obuf = np.zeros(m, dtype=np.int64)
+        self.grb = np.zeros(nnz, dtype=np.int64)
+        self.gcb = np.zeros(nnz, dtype=np.int64)
+        self.gvb = np.zeros(nnz)
+
+    def _room(self):
+        """Capacity for one more border column."""
+        cap = len(self.J)
+        if self.nj + 1 <= cap:
+            return
+        new = 2 * cap
+        k = self.nj
+        self.J = np.concatenate([self.J, np.zeros(new - cap, dtype=np.int64)])
+        self.rJ = np.vstack([self.rJ, np.zeros((new - cap, 2))])
+        self.arow = np.concatenate([self.arow, np.full(new - cap, -1, dtype=np.int64)])
+        H = np.zeros((new, new))
+        H[:k, :k] = self.Hbuf[:k, :k]
+        self.Hbuf = H
+        ZW = np.zeros((len(self.ZWb), new))
+        ZW[:, :k] = self.ZWb[:, :k]
+        self.ZWb = ZW
+
+    def _update(self, mode, i=-1, sg=0.0, col=-1, rj=(0.0, 0.0), rows=None):
+        base, win = self.base, self.win
+        if mode == 0:
+            self._room()
+        return K.exact_update(mode, i, sg, col, rj[0], rj[1], _EMPTY if rows is None else rows,
+                              self.lam0, self.dlam, win.Q.indptr, win.Q.indices, win.Q.data, win.free,
+                              self.inS, self.sW, self.wt, self.ot, self.bposW, self.wbuf, self.ZWb,
+                              self.zWb, self.obuf, self.grb, self.gcb, self.gvb, self.J, self.rJ,
+                              self.arow, self.colpos, self.Hbuf, base.M, base.Z, self.z, self.ktz,
+                              self.sB, self.wB, self.cnt)
 
     def restart(self, prob, warm):
         """The next path, from where this one ended (its optimum, certified), to ``prob``.
@@ -194,11 +219,12 @@ class ExactPath:
         self.z = base.lu.solve(rB)
         self.ktz = K.kt_times(*base._K_entries(), np.ascontiguousarray(self.z), base.ncol)
         k = self.nj
-        self.rJ = np.zeros((len(self.J), 2))
+        self.rJ[:] = 0.0
         isA = self.arow[:k] >= 0
         Al = self.arow[:k][isA]
         self.rJ[:k][isA] = -self.qc[Al] - 0.5 * np.outer(self.wW[Al] * self.sW[Al], [self.lam0, self.dlam])
-        self.zW = self.z[self.bposW[self.wrows]]
+        nw = self.cnt[1]
+        self.zWb[:nw] = self.z[self.bposW[self.wbuf[:nw]]]
         self._XW = np.zeros((len(self.win.W), 2))
         self.t = 0.0
         self.events = 0
@@ -242,14 +268,21 @@ class ExactPath:
         self.bposW = np.full(m, -1, dtype=np.int64)
         bw = _positions(W, self.base.B)
         self.bposW[bw[bw >= 0]] = np.flatnonzero(bw >= 0)
-        self.wrows, self.orows = pos[self.wrows], pos[self.orows]
+        nw, no = self.cnt[1], self.cnt[2]
+        wrows, orows = pos[self.wbuf[:nw]], pos[self.obuf[:no]]
+        ZW, zW = self.ZWb[:nw], self.zWb[:nw]
         k = self.nj
         a = self.arow[:k]
         self.arow[:k] = np.where(a >= 0, pos[np.maximum(a, 0)], -1)
         self.win = bk._win = win
         self.wW = win.w
         self.qc = self._window_qc()[0]
-        self.og = _gather(win.Q.indptr, win.Q.indices, win.Q.data, self.orows)
+        self._buffers(m, len(win.Q.data), len(self.J))
+        self.wbuf[:nw], self.ZWb[:nw], self.zWb[:nw] = wrows, ZW, zW
+        self.obuf[:no] = orows
+        gr, gc, gv = _gather(win.Q.indptr, win.Q.indices, win.Q.data, orows)
+        self.grb[:len(gr)], self.gcb[:len(gr)], self.gvb[:len(gr)] = gr, gc, gv
+        self.cnt[3] = len(gr)
         self._XW = np.zeros((m, 2))
         self.regrown += 1
 
@@ -257,8 +290,6 @@ class ExactPath:
     def _fresh_inverse(self):
         J = self.J[:self.nj]
         k = self.nj
-        cap = max(2 * k, 64)
-        self.Hbuf = np.zeros((cap, cap))
         if k:
             try:
                 self.Hbuf[:k, :k] = np.linalg.inv(self.base.M[np.ix_(J, J)])
@@ -266,84 +297,16 @@ class ExactPath:
                 raise _Abort("a singular Schur block") from None
         self._since_fresh = 0
 
-    def _add_col(self, col, rj, arow):
-        """Border column ``col`` joins J, with right-hand-side row ``rj`` (r_A values, 0 for D)."""
-        M = self.base.M
-        k = self.nj
-        J = self.J[:k]
-        if k + 1 > len(self.Hbuf):
-            buf = np.zeros((2 * (k + 1), 2 * (k + 1)))
-            buf[:k, :k] = self.Hbuf[:k, :k]
-            self.Hbuf = buf
-        if k + 1 > len(self.J):
-            self.J = np.concatenate([self.J, np.zeros(max(k, 16), dtype=np.int64)])
-            self.rJ = np.vstack([self.rJ, np.zeros((max(k, 16), 2))])
-            self.arow = np.concatenate([self.arow, np.full(max(k, 16), -1, dtype=np.int64)])
-        H = self.Hbuf
-        h = M[J, col]
-        u = H[:k, :k] @ h
-        hu = h @ u
-        delta = M[col, col] - hu
-        if not abs(delta) > 1e-13 * (abs(M[col, col]) + abs(hu)):
-            raise _Abort("a singular border")            # (cancellation: the support system is singular)
-        K.sym_rank1(H, k, u, 1.0 / delta)
-        H[:k, k] = H[k, :k] = -u / delta
-        H[k, k] = 1.0 / delta
-        self.J[k] = col
-        self.rJ[k] = rj
-        self.arow[k] = arow
-        self.colpos[col] = k
-        self.nj = k + 1
-        if self.ZW.nr:
-            self.ZW.add_col(self.base.Z[self.bposW[self.wrows], col])
-        else:
-            self.ZW.add_col(np.zeros(0))
-
-    def _remove_col(self, col):
-        q = int(self.colpos[col])
-        self.colpos[col] = -1
-        k = self.nj - 1
-        H = self.Hbuf
-        if q != k:                                   # the last takes q's place
-            last = self.J[k]
-            self.J[q], self.rJ[q], self.arow[q] = last, self.rJ[k], self.arow[k]
-            self.colpos[last] = q
-            H[[q, k], :k + 1] = H[[k, q], :k + 1]
-            H[:k + 1, [q, k]] = H[:k + 1, [k, q]]
-        K.sym_rank1(H, k, H[:k, k].copy(), -1.0 / H[k, k])
-        self.nj = k
-        self.ZW.remove_col(q)
-
     # ----- watched rows --------------------------------------------------------------
     def _watch_support(self, rows):
         """Watch support rows of B (window-local; added rows are watched through J anyway)."""
-        if not len(rows):
-            return
-        rows = rows[~self.wt[rows] & (self.bposW[rows] >= 0)]
-        if not len(rows):
-            return
-        rows = np.unique(rows)
-        self.wt[rows] = True
-        bp = self.bposW[rows]
-        self.wrows = np.concatenate([self.wrows, rows])
-        self.ZW.add_rows(self.base.Z[np.ix_(bp, self.J[:self.nj])])
-        self.zW = np.vstack([self.zW, self.z[bp]])
+        if len(rows):
+            self._update(1, rows=np.asarray(rows, dtype=np.int64))
 
     def _watch_off(self, rows):
         """Watch off-support rows ``rows`` (window-local), and the support rows next to them."""
-        if not len(rows):
-            return
-        rows = rows[~self.ot[rows]]
-        if not len(rows):
-            return
-        rows = np.unique(rows)
-        self.ot[rows] = True
-        win = self.win
-        r, c, v = _gather(win.Q.indptr, win.Q.indices, win.Q.data, rows)
-        gr, gc, gv = self.og
-        self.og = (np.concatenate([gr, r + len(self.orows)]), np.concatenate([gc, c]), np.concatenate([gv, v]))
-        self.orows = np.concatenate([self.orows, rows])
-        self._watch_support(c[self.inS[c]])
+        if len(rows):
+            self._update(2, rows=np.asarray(rows, dtype=np.int64))
 
     def _rewatch(self):
         """Also watch the support rows of B that the current direction takes near zero.
@@ -403,7 +366,8 @@ class ExactPath:
         Y = self._y()
         k = self.nj
         # x = a + t b: on the watched rows of B, z - Z_J y; on the added rows, their y
-        XB = self.zW - self.ZW.view() @ Y if k else self.zW
+        nw = self.cnt[1]
+        XB = self.zWb[:nw] - self.ZWb[:nw, :k] @ Y if k else self.zWb[:nw]
         t, i, sg, rows, add = K.path_next(self.t, XB, Y, self.arow[:k], self.wrows, self.inS, self.sW,
                                           *self.og, self.orows, self.qc, self.wW, self.lam0, self.dlam,
                                           self.bposW, self._XW, 2 * self.prefetch)
@@ -450,38 +414,16 @@ class ExactPath:
                 self._regrow(v)                  # enters at the window's edge: a larger window
                 win = self.win
                 i = int(np.searchsorted(win.W, v))
-            nbr = win.Q.indices[win.Q.indptr[i]:win.Q.indptr[i + 1]].astype(np.int64)
-            if sg == 0.0:                        # leaves
-                self.inS[i] = False
-                self.sW[i] = 0.0
-                if bp >= 0:
-                    self._add_col(self._column(v, False), 0.0, -1)
-                else:
-                    self._remove_col(base._column_of(np.array([v], dtype=np.int64))[0])
-                if win.free[i] and not self.ot[i]:
-                    self._watch_off(np.array([i]))
-                self._watch_support(nbr[self.inS[nbr] & ~self.wt[nbr]])
-            else:                                # enters
-                self.inS[i] = True
-                self.sW[i] = sg
-                if bp >= 0:
-                    col = int(base._column_of(np.array([v], dtype=np.int64))[0])
-                    self._remove_col(col)
-                    # its row of r_B now counts, with the new sign
-                    ds = sg - self.sB[bp]
-                    self.sB[bp] = sg
-                    dr = -0.5 * self.wB[bp] * ds * np.array([self.lam0, self.dlam])
-                    if np.any(dr != 0.0):
-                        self.z += np.outer(base.Z[:, col], dr)
-                        self.ktz -= np.outer(base.M[:, col], dr)
-                        self.zW = self.z[self.bposW[self.wrows]]
-                    if not self.wt[i]:
-                        self._watch_support(np.array([i]))
-                else:
-                    col = self._column(v, True)
-                    rj = -self.qc[i] - 0.5 * self.wW[i] * sg * np.array([self.lam0, self.dlam])
-                    self._add_col(col, rj, i)
-                self._watch_off(nbr[~self.inS[nbr] & win.free[nbr] & ~self.ot[nbr]])
+            if (sg == 0.0) == (bp >= 0):          # a border column joins: B leaving, or new entering
+                col = self._column(v, sg != 0.0)
+            else:
+                col = int(base._column_of(np.array([v], dtype=np.int64))[0])
+            rj = (0.0, 0.0)
+            if sg != 0.0 and bp < 0:
+                rj = (-self.qc[i, 0] - 0.5 * self.wW[i] * sg * self.lam0,
+                      -self.qc[i, 1] - 0.5 * self.wW[i] * sg * self.dlam)
+            if self._update(0, i, sg, col, rj):
+                raise _Abort("a singular border")    # (cancellation: the support system is singular)
             self._since_fresh += 1
             if self._since_fresh >= self.refresh:
                 self._fresh_inverse()
