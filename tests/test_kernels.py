@@ -313,3 +313,23 @@ def test_exact_update_compiled_matches_uncompiled(seed):
     k = runs[0]["cnt"][0]
     Jk = runs[0]["J"][:k]
     np.testing.assert_allclose(runs[0]["H"][:k, :k] @ M[np.ix_(Jk, Jk)], np.eye(k), atol=1e-9)
+
+
+def test_warm_up_compiles_what_an_exact_drag_uses():
+    """The app runs warm_up at start-up so that the first drag does not wait for numba: an
+    exact-path drag afterwards must not compile another specialisation (array layouts)."""
+    from lqh.solvers.local import lam_for_radius
+    JIT.warm_up()
+    before = (len(JIT.exact_update.signatures), len(JIT.path_next.signatures))
+    V, F = lqh.icosphere(4)
+    field = lqh.LocalizedField(V, F)
+    backend = field.backend("local")
+    backend.exact_batch = 10 ** 9
+    lam = lam_for_radius(field.E, 0, 1.0, 0.6)
+    events = 0
+    with kernels.using("numba"):
+        for p in (1.0, 1.05, 1.1, 1.15):
+            assert field.solve([0], [p], lam).status == "solved"
+            events += backend.exact_events
+    assert backend.exact_done and events > 0
+    assert (len(JIT.exact_update.signatures), len(JIT.path_next.signatures)) == before == (1, 1)

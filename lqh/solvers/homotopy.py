@@ -185,7 +185,7 @@ class ExactPath:
                               self.lam0, self.dlam, win.Q.indptr, win.Q.indices, win.Q.data, win.free,
                               self.inS, self.sW, self.wt, self.ot, self.bposW, self.wbuf, self.ZWb,
                               self.zWb, self.obuf, self.grb, self.gcb, self.gvb, self.J, self.rJ,
-                              self.arow, self.colpos, self.Hbuf, base.M, base.Z, self.z, self.ktz,
+                              self.arow, self.colpos, self.Hbuf, base._Mbuf, base._Zbuf, self.z, self.ktz,
                               self.sB, self.wB, self.cnt)
 
     def restart(self, prob, warm):
@@ -216,7 +216,7 @@ class ExactPath:
         rB = np.empty((nb, 2), order="F")
         rB[:, 0] = -qb0 - 0.5 * self.lam0 * self.wB * self.sB
         rB[:, 1] = -qbd - 0.5 * self.dlam * self.wB * self.sB
-        self.z = base.lu.solve(rB)
+        self.z = np.ascontiguousarray(base.lu.solve(rB))     # (the layout the compiled update has)
         self.ktz = K.kt_times(*base._K_entries(), np.ascontiguousarray(self.z), base.ncol)
         k = self.nj
         self.rJ[:] = 0.0

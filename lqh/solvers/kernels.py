@@ -5,7 +5,7 @@ use, so importing lqh does not import numba.
 
 * Compiled (the default): a warm drag step ~20-25% faster, but the first use
   in a process costs ~1.5 s (importing numba, loading the cached kernels;
-  compiling them, ~3 s, once per machine). The app pays it on its solver
+  compiling them, ~15 s on this machine, once per machine). The app pays it on its solver
   thread at start-up.
 * numpy: no start-up cost. The one-shot ``lqh field|deform|merge|figures``
   commands choose it, since they exit after a solve or two.
