@@ -34,6 +34,11 @@ to rounding. A vertex entering at the window's edge grows the window.
 Anything missed shows at the end: the certification sees it and PDAS
 corrects from there (tests check that nothing is: the end point is
 certified in one iteration with nothing to change).
+
+Per event, the search is one kernel (``path_next``) after two small dense
+products, and the whole state update is another (``exact_update``, in
+:mod:`lqh.solvers._exact_apply`); the state lives in arrays with spare
+capacity, which the window bounds.
 """
 from __future__ import annotations
 
