@@ -286,7 +286,7 @@ def test_exact_update_compiled_matches_uncompiled(seed):
                  obuf=np.zeros(m, dtype=np.int64), grb=np.zeros(A.nnz, dtype=np.int64),
                  gcb=np.zeros(A.nnz, dtype=np.int64), gvb=np.zeros(A.nnz), J=J, rJ=np.zeros((cap, 2)),
                  arow=np.full(cap, -1, dtype=np.int64), colpos=colpos, H=H, M=M,
-                 Z=np.asfortranarray(rng.normal(size=(nb, ncol))), z=rng.normal(size=(nb, 2)),
+                 Z=np.asfortranarray(rng.normal(size=(nb, ncol))).T, z=rng.normal(size=(nb, 2)),
                  ktz=rng.normal(size=(ncol, 2)), sB=rng.choice([-1.0, 0.0, 1.0], nb), wB=rng.random(nb) + 0.5,
                  cnt=np.array([2, 0, 0, 0], dtype=np.int64))
     order = list(state)

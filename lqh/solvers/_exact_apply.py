@@ -10,7 +10,9 @@ window rows ``inS, sW, wt, ot, bposW``; watched support rows ``wbuf[:nwr]``
 with their block ``ZWb[:nwr, :nj]`` of Z_J and ``zWb[:nwr]`` of z; watched
 off-support rows ``obuf[:no]`` with their Q entries ``grb, gcb, gvb[:nog]``;
 the border ``J, rJ, arow[:nj]``, ``colpos`` and the Schur inverse
-``H[:nj, :nj]``. The caller guarantees capacity for one more border column.
+``H[:nj, :nj]``; the base's columns as ``Zt = Z^T`` (C-ordered whatever its
+shape, so that numba compiles one specialisation: an F-ordered ``Z`` with one
+column counts as C-ordered). The caller guarantees capacity for one more border column.
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ import numpy as np
 def exact_update(mode, i, sg, col, rj0, rjd, rows, lam0, dlam,
                  Qp, Qi, Qx, free, inS, sW, wt, ot, bposW,
                  wbuf, ZWb, zWb, obuf, grb, gcb, gvb,
-                 J, rJ, arow, colpos, H, M, Z, z, ktz, sB, wB, cnt):
+                 J, rJ, arow, colpos, H, M, Zt, z, ktz, sB, wB, cnt):
     """mode 0: the event at window row ``i`` (new sign ``sg``, 0 leaves) with cache column ``col``;
     mode 1: watch support rows ``rows``; mode 2: watch off-support rows ``rows``.
 
@@ -75,7 +77,7 @@ def exact_update(mode, i, sg, col, rj0, rjd, rows, lam0, dlam,
                 arow[k] = i
             colpos[col] = k
             for r in range(nwr):
-                ZWb[r, k] = Z[bposW[wbuf[r]], col]
+                ZWb[r, k] = Zt[col, bposW[wbuf[r]]]
             nj = k + 1
         else:
             # a border column leaves: the last takes its place, then H^-1 is downdated
@@ -131,8 +133,8 @@ def exact_update(mode, i, sg, col, rj0, rjd, rows, lam0, dlam,
                 dd = -0.5 * wB[bp] * ds * dlam
                 if d0 != 0.0 or dd != 0.0:
                     for a in range(len(z)):
-                        z[a, 0] += Z[a, col] * d0
-                        z[a, 1] += Z[a, col] * dd
+                        z[a, 0] += Zt[col, a] * d0
+                        z[a, 1] += Zt[col, a] * dd
                     for a in range(len(ktz)):
                         ktz[a, 0] -= M[a, col] * d0
                         ktz[a, 1] -= M[a, col] * dd
@@ -184,7 +186,7 @@ def exact_update(mode, i, sg, col, rj0, rjd, rows, lam0, dlam,
             wbuf[nwr] = r
             bp = bposW[r]
             for a in range(nj):
-                ZWb[nwr, a] = Z[bp, J[a]]
+                ZWb[nwr, a] = Zt[J[a], bp]
             zWb[nwr, 0] = z[bp, 0]
             zWb[nwr, 1] = z[bp, 1]
             nwr += 1

@@ -578,7 +578,7 @@ def _warm_exact_update():
             np.zeros((4, 4)), np.zeros((4, 2)), np.zeros(4, dtype=np.int64), np.zeros(10, dtype=np.int64),
             np.zeros(10, dtype=np.int64), np.zeros(10), np.zeros(4, dtype=np.int64), np.zeros((4, 2)),
             np.full(4, -1, dtype=np.int64), np.full(4, -1, dtype=np.int64), np.zeros((4, 4)),
-            np.eye(4), np.asfortranarray(np.eye(2, 4)), np.zeros((2, 2)), np.zeros((4, 2)), np.zeros(2),
+            np.eye(4), np.asfortranarray(np.eye(2, 4)).T, np.zeros((2, 2)), np.zeros((4, 2)), np.zeros(2),
             np.ones(2), np.zeros(4, dtype=np.int64))
     e = np.zeros(0, dtype=np.int64)
     exact_update(2, -1, 0.0, -1, 0.0, 0.0, np.array([2], dtype=np.int64), *args)

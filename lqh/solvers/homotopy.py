@@ -190,7 +190,7 @@ class ExactPath:
                               self.lam0, self.dlam, win.Q.indptr, win.Q.indices, win.Q.data, win.free,
                               self.inS, self.sW, self.wt, self.ot, self.bposW, self.wbuf, self.ZWb,
                               self.zWb, self.obuf, self.grb, self.gcb, self.gvb, self.J, self.rJ,
-                              self.arow, self.colpos, self.Hbuf, base._Mbuf, base._Zbuf, self.z, self.ktz,
+                              self.arow, self.colpos, self.Hbuf, base._Mbuf, base._Zbuf.T, self.z, self.ktz,
                               self.sB, self.wB, self.cnt)
 
     def restart(self, prob, warm):
