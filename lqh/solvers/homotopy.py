@@ -253,13 +253,10 @@ class ExactPath:
         The support, the watched rows and ``v`` are its seeds, so every row
         with state keeps it; the window-local arrays are carried over.
         """
-        from .local import _Window
         bk, old = self.bk, self.win
         keep = self.inS | self.ot | self.wt
-        seeds = np.unique(np.concatenate([old.W[keep], self.nzC, [v]])).astype(np.int64)
-        Q = self.Q
-        W = K.dilate(Q.indptr, Q.indices, seeds, bk.margin, bk._pm)
-        win = _Window(Q, W, bk._is_free, bk._wvec, bk._pm)
+        win = bk._new_window(np.concatenate([old.W[keep], self.nzC, [v]]).astype(np.int64))
+        W = win.W
         m = len(W)
         pos = _positions(W, old.W)
         ok = pos >= 0

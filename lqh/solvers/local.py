@@ -322,10 +322,12 @@ class LocalBackend:
         win = self._win
         if win is not None and win.contains(S) and win.contains(nzC):
             return win
-        seeds = _merge(S, nzC)
-        self._win = _Window(self._Q, _dilate(self._Q, seeds, self.margin, self._pm), self._is_free, self._wvec,
-                            self._pm)
+        self._win = self._new_window(_merge(S, nzC))
         return self._win
+
+    def _new_window(self, seeds):
+        """The window of ``seeds`` (``margin`` rings of Q's pattern around them); the caller keeps it."""
+        return _Window(self._Q, _dilate(self._Q, seeds, self.margin, self._pm), self._is_free, self._wvec, self._pm)
 
     def _solve_S(self, S, rhs):
         """``Q_SS x = rhs`` through the cached base factor; refactors when S has moved too far.
