@@ -6,6 +6,7 @@ fix print one line and exit with status 2 before anything is written.
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from .errors import InputError
@@ -72,4 +73,21 @@ def cmd_merge(args):
               f"({rep.output_faces} faces, seam {rep.seam_mode}) with the {rep.field} field{band}: moved "
               f"{rep.moved_source_vertices} source vertices, largest correction {rep.max_correction:.3g}, "
               f"{rep.boundary_loops} boundary loops left, {rep.solve_seconds * 1e3:.0f} ms solve -> {args.output}")
+    sys.stdout.flush()
+    for line in merge_warnings(rep):
+        print(f"lqh: warning: {line}", file=sys.stderr)
     return 0
+
+
+def merge_warnings(rep):
+    """What a written merge result has that a user should look at: one line each."""
+    out = []
+    if rep.flipped_faces:
+        out.append(f"{rep.flipped_faces} faces of the merged mesh are flipped: these loops may not belong "
+                   f"together (check --align and --source-loop / --target-loop)")
+    if not rep.edge_manifold:
+        out.append("the merged mesh is not edge-manifold")
+    if rep.seam_open_edges:
+        out.append(f"{rep.seam_open_edges} seam edges were left open")
+    return out
+

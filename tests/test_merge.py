@@ -328,6 +328,24 @@ def test_cli_merge_json(tmp_path, capsys):
     ref, rep = lqh.merge(lqh.read_mesh(ASSETS / "merge_head.obj"), lqh.read_mesh(ASSETS / "merge_body.obj"))
     np.testing.assert_array_equal(m.V, ref.V)
     assert info["field"] == "localized" and info["lam"] == rep.lam and info["boundary_loops"] == 0
+    assert rep.flipped_faces == 0 and "warning" not in err           # a clean merge says nothing more
+
+
+def test_cli_merge_warns_about_flipped_faces(tmp_path, capsys):
+    """Found trying the CLI: two unrelated shapes aligned rigidly merged with 44 flipped faces, said only
+    in --json. The result is written (it is what was asked for), with a warning line on stderr."""
+    out = tmp_path / "merged.obj"
+    args = ["merge", str(shared_mesh("hemisphere.obj")), str(shared_mesh("face.obj")), "--align", "rigid", "-o", str(out)]
+    code, stdout, err = run(capsys, *args)
+    assert code == 0 and out.exists()
+    _, rep = lqh.merge(lqh.read_mesh(shared_mesh("hemisphere.obj")), lqh.read_mesh(shared_mesh("face.obj")),
+                       align="rigid")
+    assert rep.flipped_faces > 0
+    assert err.strip().splitlines() == [f"lqh: warning: {rep.flipped_faces} faces of the merged mesh are flipped: "
+                                        "these loops may not belong together (check --align and --source-loop "
+                                        "/ --target-loop)"]
+    code, stdout, err = run(capsys, *args, "--json")          # stdout stays one JSON object
+    assert code == 0 and json.loads(stdout)["flipped_faces"] == rep.flipped_faces and "flipped" in err
 
 
 @pytest.mark.parametrize("case,match", [
