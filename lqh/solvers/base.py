@@ -47,6 +47,65 @@ class Outcome:
     support: np.ndarray = None   # sorted indices of u != 0, when the backend knows them
 
 
+class CholeskyFactor:
+    """A sparse Cholesky factor (CHOLMOD, through ``cholespy``) with SuperLU's ``solve``.
+
+    Its triangular solves are 2-2.5x faster than SuperLU's on the support
+    systems here, but building it costs 1.2-1.7x more (measured on 1k-2.5k
+    biharmonic supports: 0.054 against 0.13 ms a column in blocks of 8, 15
+    against 8 ms a factorisation). So it pays where one factor serves many
+    solves: the base of a warm drag, which lasts several steps and gets tens
+    of border columns each step. :func:`factor_spd` picks it for that.
+    """
+
+    def __init__(self, A):
+        if not (sp.issparse(A) and A.format in ("csr", "csc")):
+            A = sp.csr_matrix(A)
+        self.n = A.shape[0]
+        # A is symmetric, so its CSC arrays are its CSR arrays. They are passed as CSR, never as
+        # CSC: for CSC input
+        # cholespy 2.2 sorts the caller's arrays in place and then calls realloc() on them, which
+        # corrupts the heap for arrays numpy or numba own (found as "realloc(): invalid pointer"
+        # aborts). For CSR it converts into buffers of its own. It takes the value array's length
+        # as the entry count, so arrays with spare capacity past indptr[-1] are cut first.
+        nnz = int(A.indptr[-1])
+        self._f = _cholespy.CholeskySolverD(self.n, A.indptr.astype(np.int32),
+                                            np.ascontiguousarray(A.indices[:nnz], dtype=np.int32),
+                                            np.ascontiguousarray(A.data[:nnz], dtype=np.float64),
+                                            _cholespy.MatrixType.CSR)
+
+    def solve(self, b):
+        b = np.ascontiguousarray(b, dtype=np.float64)
+        if b.shape[0] != self.n or b.ndim > 2:   # cholespy does not check, and would read past b
+            raise ValueError(f"right-hand side of shape {b.shape} for a {self.n} x {self.n} factor")
+        x = np.empty_like(b)
+        if b.size:
+            self._f.solve(b, x)
+        return x
+
+
+try:
+    import cholespy as _cholespy
+except ImportError:                  # pragma: no cover - a declared dependency; SuperLU still works
+    _cholespy = None
+
+
+def factor_spd(A, many_solves=False):
+    """A factor of the symmetric positive definite ``A`` with a ``solve`` method.
+
+    ``many_solves``: the factor will serve many solves (a warm drag's base),
+    so a Cholesky factor with faster solves is worth its dearer build. A
+    matrix CHOLMOD finds not positive definite falls back to SuperLU, whose
+    result the caller's certification then judges, as it always does.
+    """
+    if many_solves and _cholespy is not None and A.shape[0] > 0:
+        try:
+            return CholeskyFactor(A)
+        except (ValueError, RuntimeError):
+            pass
+    return splu_spd(A)
+
+
 def splu_spd(A):
     """SuperLU of a symmetric positive definite matrix, in symmetric mode.
 

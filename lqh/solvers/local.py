@@ -78,7 +78,7 @@ from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs
 
 from ._kernels_np import _gather, _positions   # the index-set helpers both kernel versions share
 from .kernels import K
-from .base import Outcome, splu_spd
+from .base import Outcome, factor_spd
 from .homotopy import ExactPath, _Abort
 
 # Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh.
@@ -295,6 +295,10 @@ class LocalBackend:
         self.exact_done = False       # ... and whether it reached the end that way
         self.exact_final_iterations = None   # iterations of its certification (1: it landed on the optimum)
         self._batch = 32              # events per continuation step (adapted, kept across solves)
+        #: a base factor built during a warm solve is a Cholesky factor (faster solves, dearer
+        #: build: it serves the next steps' border columns); False: SuperLU everywhere
+        self.warm_cholesky = True
+        self._in_warm = False
         self.path_steps = 0           # continuation steps of the last warm solve (0 when cold)
         self._Q = None
         self._key = None
@@ -339,7 +343,7 @@ class LocalBackend:
             x = base.solve(self._Q, S, rhs, self.max_border)
             if x is not None:
                 return x, False, base.last_bordered
-        self._base = base = _Base(self._Q, S, self._pm)
+        self._base = base = _Base(self._Q, S, self._pm, many_solves=self._in_warm and self.warm_cholesky)
         return base.solve(self._Q, S, rhs, self.max_border), True, False
 
     # ----- first guess ------------------------------------------------------------
@@ -408,7 +412,11 @@ class LocalBackend:
             S, s = self._guess(prob)
             r = self._run(prob, S, s, p, lam, nzC, self.max_iter, safe_ok=True, certify=True)
         else:
-            r = self._continue(prob, warm, nzC)
+            self._in_warm = True
+            try:
+                r = self._continue(prob, warm, nzC)
+            finally:
+                self._in_warm = False
         u = np.zeros(prob.n)
         u[C] = p
         if r.status != "solved":
@@ -871,11 +879,12 @@ class _Base:
     #: memory the kept columns Z may take at most (nb x max_columns doubles)
     max_z_bytes = 160 * 2 ** 20
 
-    def __init__(self, Q, B, pm):
+    def __init__(self, Q, B, pm, many_solves=False):
         self.B = B
         self.nb = len(B)
         A, _ = _submatrix(Q, B, pm)
-        self.lu = splu_spd(A.T)        # Q is exactly symmetric: the transpose is A, already CSC
+        # Q is exactly symmetric: the transpose is A, already CSC
+        self.lu = factor_spd(A.T, many_solves)
         self.ncol = 0
         self.vid = np.zeros(0, dtype=np.int64)     # column -> vertex
         self._sorted = (_EMPTY, _EMPTY)            # (vertices sorted, their columns): vertex -> column
