@@ -387,7 +387,8 @@ class ExactPath:
         bp = self.bposW[rows]
         X = np.empty((len(rows), 2))
         inb = bp >= 0
-        X[inb] = self.z[bp[inb]] - (self.base.Z[np.ix_(bp[inb], self.J[:k])] @ Y if k else 0.0)
+        # (all rows of Z_J y, then the support's: a 2-D fancy index of Z costs ~10x more)
+        X[inb] = self.z[bp[inb]] - ((self.base.Z[:, self.J[:k]] @ Y)[bp[inb]] if k else 0.0)
         isA = self.arow[:k] >= 0
         XA = np.zeros((len(win.W), 2))
         XA[self.arow[:k][isA]] = Y[isA]
