@@ -108,3 +108,26 @@ def test_without_cholespy_everything_is_superlu(monkeypatch):
     from lqh.solvers import base
     monkeypatch.setattr(base, "_cholespy", None)
     assert not isinstance(factor_spd(support_system().T, many_solves=True), CholeskyFactor)
+
+
+def test_the_group_solvers_preconditioner_is_a_cholesky_factor_and_changes_nothing():
+    """A rotation drag (the group solver): the same optimum with either preconditioner factor."""
+    from lqh.deform import Deformer, rotation_matrix
+    V, F = lqh.icosphere(4)
+    E = build_energy(V, F)
+    region = np.flatnonzero(np.linalg.norm(V - V[0], axis=1) < 0.15)
+    out = {}
+    for chol in (True, False):
+        d = Deformer(V, F, mode="grouped", E=E).set_handles([region])
+        steps = []
+        for k in range(4):
+            r = d.deform(offsets=[[0.0, 0.02 * k, 0.1]], rotations=[rotation_matrix([0, 0, 1], 0.3 + 0.02 * k)],
+                         lam=3e3)
+            if k == 0:
+                d._group.cholesky_preconditioner = chol
+            assert r.ok, r.status
+            steps.append(r.V)
+        out[chol] = (type(d._group._scalar_factor[1]).__name__, steps)
+    assert out[True][0] == "CholeskyFactor" and out[False][0] == "SuperLU"
+    for a, b in zip(out[True][1], out[False][1]):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)

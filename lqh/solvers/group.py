@@ -49,7 +49,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .kernels import K
-from .base import splu_spd
+from .base import factor_spd, splu_spd
 from ._kernels_np import _gather, _positions
 from .local import _submatrix, posmap
 
@@ -170,6 +170,7 @@ class GroupSolver:
         # the working set stays (see _newton_step_scalar)
         self._scalar_factor = None   # (working set, LU of 2 Q_SS + diag(lw / ||x||))
         self.precond_maxiter = 300
+        self.cholesky_preconditioner = True   # False: SuperLU (the factor before cholespy)
         # while vertices may still enter, minimise on the working set only to this relative
         # gradient; then to tol (saves 3-5 of 13-18 Newton steps per rotation drag step)
         self.loose_tol = 1e-2
@@ -417,7 +418,9 @@ class GroupSolver:
             # a fresh factor: the last one restricted to the shared vertices (a diagonal for
             # the new ones) cost more CG steps than the factorisation saves (horse rotation
             # drag: 2,824 CG steps and 13 factors against 1,866 and 53; 181 ms against 136 ms)
-            self._scalar_factor = (S.copy(), splu_spd(2.0 * QSS + sp.diags(c)))
+            # (a Cholesky factor: it serves tens of preconditioner solves, 66 a factor in a rotation
+            # drag, and its solves are 2-2.5x faster than SuperLU's)
+            self._scalar_factor = (S.copy(), factor_spd(2.0 * QSS + sp.diags(c), self.cholesky_preconditioner))
             fresh = 1
         lu = self._scalar_factor[1]
 
