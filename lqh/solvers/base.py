@@ -7,6 +7,11 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
+try:
+    import cholespy as _cholespy
+except ImportError:                  # pragma: no cover - a declared dependency; SuperLU still works
+    _cholespy = None
+
 
 @dataclass
 class Problem:
@@ -51,11 +56,16 @@ class CholeskyFactor:
     """A sparse Cholesky factor (CHOLMOD, through ``cholespy``) with SuperLU's ``solve``.
 
     Its triangular solves are 2-2.5x faster than SuperLU's on the support
-    systems here, but building it costs 1.2-1.7x more (measured on 1k-2.5k
-    biharmonic supports: 0.054 against 0.13 ms a column in blocks of 8, 15
-    against 8 ms a factorisation). So it pays where one factor serves many
-    solves: the base of a warm drag, which lasts several steps and gets tens
-    of border columns each step. :func:`factor_spd` picks it for that.
+    systems here, but building it costs 1.5-3x more (CHOLMOD orders by nested
+    dissection; measured on 1k-2.5k biharmonic supports: 0.054-0.07 against
+    0.13-0.17 ms a column in blocks of 8, 11-26 against 7-12 ms a
+    factorisation). So it pays where one factor serves many solves: the base
+    of a warm drag, which lasts several steps and gets tens of border columns
+    each step, and the rotation solver's preconditioner. :func:`factor_spd`
+    picks it for those. (A matrix CHOLMOD finds not positive definite makes it
+    print a warning on stdout, which cholespy does not let us silence; the
+    support systems are principal submatrices of Q short of a whole
+    component, so positive definite.)
     """
 
     def __init__(self, A):
@@ -63,11 +73,11 @@ class CholeskyFactor:
             A = sp.csr_matrix(A)
         self.n = A.shape[0]
         # A is symmetric, so its CSC arrays are its CSR arrays. They are passed as CSR, never as
-        # CSC: for CSC input
-        # cholespy 2.2 sorts the caller's arrays in place and then calls realloc() on them, which
-        # corrupts the heap for arrays numpy or numba own (found as "realloc(): invalid pointer"
-        # aborts). For CSR it converts into buffers of its own. It takes the value array's length
-        # as the entry count, so arrays with spare capacity past indptr[-1] are cut first.
+        # CSC: for CSC input cholespy 2.2 sorts the caller's arrays in place and then calls
+        # realloc() on them, which corrupts the heap for arrays numpy or numba own (found as
+        # "realloc(): invalid pointer" aborts). For CSR it converts into buffers of its own. It
+        # takes the value array's length as the entry count, so arrays with spare capacity past
+        # indptr[-1] are cut first.
         nnz = int(A.indptr[-1])
         self._f = _cholespy.CholeskySolverD(self.n, A.indptr.astype(np.int32),
                                             np.ascontiguousarray(A.indices[:nnz], dtype=np.int32),
@@ -82,12 +92,6 @@ class CholeskyFactor:
         if b.size:
             self._f.solve(b, x)
         return x
-
-
-try:
-    import cholespy as _cholespy
-except ImportError:                  # pragma: no cover - a declared dependency; SuperLU still works
-    _cholespy = None
 
 
 def factor_spd(A, many_solves=False):

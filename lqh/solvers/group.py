@@ -168,7 +168,7 @@ class GroupSolver:
         self._warm = None            # (key, S, X)
         # Newton steps by CG preconditioned with a scalar (Kronecker) factor, kept while
         # the working set stays (see _newton_step_scalar)
-        self._scalar_factor = None   # (working set, LU of 2 Q_SS + diag(lw / ||x||))
+        self._scalar_factor = None   # (working set, factor of 2 Q_SS + diag(lw / ||x||))
         self.precond_maxiter = 300
         self.cholesky_preconditioner = True   # False: SuperLU (the factor before cholespy)
         # while vertices may still enter, minimise on the working set only to this relative
