@@ -256,8 +256,6 @@ def path_next(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, d
     return float(times[i]), int(orows[j]), (-1.0 if up[j] <= dn[j] else 1.0), pend_rows, pend_add
 
 
-
-
 def group_hessian(indptr, indices, data, V, c, N):
     out = 2.0 * (_csr(indptr, indices, data) @ V)
     return out + c[:, None] * (V - N * np.einsum("ij,ij->i", N, V)[:, None])

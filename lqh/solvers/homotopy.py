@@ -84,7 +84,7 @@ class ExactPath:
         self.C, self.nzC = C, nzC
         cpos = _positions(win.W, C)
         B, nb = base.B, base.nb
-        posS = _positions(B, S)                  # position in B of each S vertex
+        posS, A, D = K.split_sets(B, S)          # position in B of each S vertex, S - B, B - S
         self.sB = np.zeros(nb)                   # the signs r_B is formed with
         self.sB[posS[posS >= 0]] = s[posS >= 0]
         self.wB = w[B]
@@ -98,8 +98,6 @@ class ExactPath:
         bw = _positions(win.W, B)
         self.bposW[bw[bw >= 0]] = np.flatnonzero(bw >= 0)
         # border columns J (cache columns); top = r_J - K_J^T z, the Schur block's right-hand sides
-        A = S[posS < 0]
-        D = B[_positions(S, B) < 0]
         colA = base._columns(Q, A, True, base._column_of(A))
         colD = base._columns(Q, D, False, base._column_of(D))
         J = np.concatenate([colA, colD]).astype(np.int64)
