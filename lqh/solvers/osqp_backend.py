@@ -20,6 +20,8 @@ polishing; only if that fails too is the tolerance tightened and OSQP re-run.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -74,6 +76,7 @@ class OSQPBackend:
             self._solver.update(q=q)
         iters, status, res = 0, "failed", np.inf
         eps = self.eps
+        t_start = time.perf_counter()
         for _attempt in range(3):
             r = self._solver.solve(raise_error=False)
             iters += int(r.info.iter)
@@ -95,8 +98,18 @@ class OSQPBackend:
             eps *= 1e-2
             if eps < 1e-13:
                 break
-            self._solver.update_settings(eps_abs=eps, eps_rel=eps)
+            if self.time_limit > 0:
+                # the limit is for the whole solve, every attempt included (three attempts of the
+                # full limit each made a 60 s fallback take 3 minutes on armadillo)
+                left = self.time_limit - (time.perf_counter() - t_start)
+                if left <= 0.0:
+                    break
+                self._solver.update_settings(eps_abs=eps, eps_rel=eps, time_limit=left)
+            else:
+                self._solver.update_settings(eps_abs=eps, eps_rel=eps)
         if eps != self.eps:
             self._solver.update_settings(eps_abs=self.eps, eps_rel=self.eps)
+        if self.time_limit > 0:
+            self._solver.update_settings(time_limit=self.time_limit)
         msg = "" if status == "solved" else f"OSQP reached KKT residual {res:.2e} > tol {prob.tol:.1e}"
         return Outcome(u, iters, status, msg)
