@@ -249,11 +249,19 @@ class LocalizedField:
             if fb.status == "solved" and not self._residual(prob, fb) <= prob.tol:
                 fb.status = "inaccurate"
                 fb.message = f"KKT residual {fb.kkt:.1e} above tol {prob.tol:.0e}"
-            used = f"osqp (fallback from {used}: {out.message})"
-            if fb.status != "solved" and fb.message:
-                used += f"; osqp: {fb.message}"
-            out = fb
-            status = "solved_fallback" if fb.status == "solved" else fb.status
+            if (fb.status != "solved" and getattr(out, "kkt", None) is not None
+                    and self._residual(prob, out) < self._residual(prob, fb)):
+                # neither is certified, and the fallback is further from the optimum: keep the
+                # better field (armadillo: local 1.5e-5 against OSQP's 1.1e+6 after its time limit)
+                used = (f"{used} (uncertified: {out.message}; the osqp fallback did worse, "
+                        f"KKT residual {fb.kkt:.1e})")
+                status = out.status
+            else:
+                used = f"osqp (fallback from {used}: {out.message})"
+                if fb.status != "solved" and fb.message:
+                    used += f"; osqp: {fb.message}"
+                out = fb
+                status = "solved_fallback" if fb.status == "solved" else fb.status
         seconds = time.perf_counter() - t0
         return self._result(prob, out, status, used, seconds)
 

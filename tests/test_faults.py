@@ -305,3 +305,38 @@ def test_osqp_time_limit_is_for_the_whole_solve(mesh, monkeypatch):
     assert calls.count("solve") == 2                      # 40 s, then the 20 s left, then no more
     limits = [kw["time_limit"] for kw in calls if isinstance(kw, dict) and "time_limit" in kw]
     assert limits == [20.0, 60.0]                         # the rest for the second, then restored
+
+
+def test_an_uncertified_local_field_is_kept_when_the_fallback_does_worse(mesh, monkeypatch):
+    """Found running `lqh deform armadillo.obj --mode paper --lam 100`: local converged to KKT 1.5e-5
+    (an ill-conditioned support system, tol 1e-6); OSQP, the fallback, stopped at its time limit at
+    1.1e+6, and that field was the one returned. Neither is certified; the better one is kept."""
+    V, F = mesh
+    field = lqh.LocalizedField(V, F, solver="local")
+    ref = field.solve([0], [1.0], LAM)
+    assert ref.status == "solved"
+
+    def short_of_tol(self, prob):                 # what local returns for an ill-conditioned system
+        out = real_local(self, prob)
+        out.status, out.message = "inaccurate", "KKT residual 2.0e-06 > tol (ill-conditioned support system)"
+        return out
+
+    def worse(self, prob):                        # OSQP stopped early: the constraint values only
+        u = np.zeros(prob.n)
+        u[prob.C] = prob.p
+        return Outcome(u, 10, "inaccurate", "OSQP reached KKT residual 1.0e+06 > tol 1.0e-06")
+
+    real_local = LocalBackend.solve
+    monkeypatch.setattr(LocalBackend, "solve", short_of_tol)
+    monkeypatch.setattr(OSQPBackend, "solve", worse)
+    field = lqh.LocalizedField(V, F, solver="local")
+    res = field.solve([0], [1.0], LAM)
+    assert res.status == "inaccurate" and not res.ok
+    np.testing.assert_allclose(res.u, ref.u, rtol=0, atol=1e-12)              # the local field
+    assert res.kkt_residual == pytest.approx(kkt_residual(field.E.Q, field.E.w, LAM, res.u,
+                                                          field.problem([0], [1.0], LAM).free), rel=1e-9)
+    assert "the osqp fallback did worse" in res.solver
+    # the fallback still wins where it is the better one
+    monkeypatch.setattr(OSQPBackend, "solve", lambda self, prob: Outcome(ref.u.copy(), 10, "solved"))
+    res = field.solve([0], [1.0], LAM)
+    assert res.status == "solved_fallback" and res.solver.startswith("osqp (fallback from local")

@@ -420,6 +420,12 @@ class LocalBackend:
         u = np.zeros(prob.n)
         u[C] = p
         if r.status != "solved":
+            if r.kkt is not None:
+                # converged, but short of tol (an ill-conditioned support system): the field, with
+                # its residual, for the caller to weigh against the fallback's
+                u[r.S] = r.x
+                return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact, kkt=r.kkt,
+                               objective=r.energy, support=_merge(r.S, nzC))
             return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact)
         u[r.S] = r.x
         self._warm = (r.S, r.s, r.x, p.copy(), lam, prob.tol, r.kkt, r.energy)
