@@ -11,9 +11,11 @@
   baseline, and held still by every mode).
 * Plain mouse actions keep polyscope's camera controls.
 
-Solves run on a worker thread (:class:`lqh.appstate.SolverWorker`); the
-newest request wins, results are applied on the main thread, and the UI
-never waits on a solve. If a solve fails or misses its tolerance the last
+Solves run off the UI thread, in a solver process
+(:class:`lqh.appstate.SolverProcess`, whose worker thread takes the newest
+request): polyscope's frame loop holds the GIL, so a solver thread in this
+process would run only in the gaps between frames. Results are applied on
+the main thread, and the UI never waits on a solve. If a solve fails or misses its tolerance the last
 good result stays on screen with a warning.
 
 ``--headless --script ACTIONS.json [--screenshot OUT.png] [--size W H]``
@@ -33,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .appstate import (ASSETS, DEFAULT_MESH, DISCRETIZATIONS, ENERGIES, MODES, SOLVERS, Params, Session, SolverWorker,
-                       write_png)
+from .appstate import (ASSETS, DEFAULT_MESH, DISCRETIZATIONS, ENERGIES, MODES, SOLVERS, Params, Session, SolverProcess,
+                       SolverWorker, write_png)
 from .errors import InputError, LqhError
 
 ACTIONS = {
@@ -63,8 +65,19 @@ ACTIONS = {
     "report": "true: print the state as JSON (camera, handles, fixed, offset, last solve)",
 }
 
-#: Time each frame hands the GIL to a busy solver thread.
+#: Time each frame hands the GIL to a busy solver thread (only where the solver could not get
+#: a process of its own: see :func:`_solver_worker`).
 YIELD_SECONDS = 0.01
+
+
+def _solver_worker(mesh):
+    """The solver process; a thread in this process only where a process cannot be started."""
+    try:
+        return SolverProcess(mesh)
+    except OSError as exc:                          # (no process could be spawned)
+        print(f"lqh-app: warning: no solver process ({exc}); solving on a thread, which is slower",
+              file=sys.stderr)
+        return SolverWorker(mesh)
 
 _LAM_RANGE = {"consistent": (1.0, 1e9), "paper": (1e-4, 1e4)}
 _PANEL_W = 360
@@ -161,7 +174,7 @@ class App:
         if old is not None:
             old.stop()
         self.session = Session(mesh, params or (self.session.params if hasattr(self, "session") else None))
-        self.worker = SolverWorker(mesh)
+        self.worker = _solver_worker(mesh)
         self.V_shown = mesh.V.copy()
         self.U_shown = np.zeros_like(mesh.V)
         self.mag_shown = np.zeros(len(mesh.V))
@@ -697,7 +710,7 @@ class App:
         self.frame_times.append(time.perf_counter() - t0)
         if len(self.frame_times) > 10000:
             del self.frame_times[:5000]
-        if not self.worker.idle or self.worker.setting_up:
+        if isinstance(self.worker, SolverWorker) and (not self.worker.idle or self.worker.setting_up):
             # polyscope's frame loop holds the GIL outside this callback, so the solver thread
             # runs only when the callback lets it: without this pause a solve in a real window
             # took 15x its headless time (18 s against 1.2 s on the blob), and the first

@@ -1,8 +1,9 @@
-"""The app's state, worker thread and image files, independent of any window.
+"""The app's state, solver worker and image files, independent of any window.
 
 :class:`Session` holds the mesh, handles, fixed vertices, the handle transform
 and the parameters, with undo/redo and JSON sessions. :class:`SolverWorker`
-runs deformations on a background thread (the newest request wins).
+runs deformations on a background thread (the newest request wins), and
+:class:`SolverProcess`, which the app uses, runs one in a process of its own.
 :func:`write_png` writes screenshots atomically with no imaging dependency.
 The polyscope front end is :mod:`lqh.app`.
 """
@@ -16,6 +17,7 @@ import threading
 import time
 import zlib
 import struct
+import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -432,9 +434,10 @@ class SolverWorker:
     drag is warm-started.
     """
 
-    def __init__(self, mesh):
+    def __init__(self, mesh, replies=None, events=None):
         self.mesh = mesh
-        self.replies = queue.Queue()
+        self.replies = queue.Queue() if replies is None else replies   # anything with put(reply)
+        self.events = events         # callable(tuple) told of ("ready",), ("start", id, t) and ("done", id)
         self._lock = threading.Condition()
         self._pending = None
         self._busy = False
@@ -450,10 +453,13 @@ class SolverWorker:
         self._thread = threading.Thread(target=self._run, name="lqh-solver", daemon=True)
         self._thread.start()
 
-    def submit(self, req):
+    def submit(self, req, keep_id=False):
         with self._lock:
-            self._next_id += 1
-            req.id = self._next_id
+            if keep_id:                  # numbered by the caller (SolverProcess)
+                self._next_id = max(self._next_id, req.id)
+            else:
+                self._next_id += 1
+                req.id = self._next_id
             self._pending = req
             self._lock.notify()
         return req.id
@@ -481,6 +487,7 @@ class SolverWorker:
         except Exception:                      # pragma: no cover - the first solve compiles them instead
             pass
         self.setting_up = False
+        self._emit("ready")
         while True:
             with self._lock:
                 while self._pending is None and not self._stop:
@@ -490,6 +497,7 @@ class SolverWorker:
                 req, self._pending = self._pending, None
                 self._busy = True
                 self._current = (req, time.monotonic())
+            self._emit("start", req.id, self._current[1])
             try:
                 reply = self._solve(req)
             except Cancelled:
@@ -502,6 +510,11 @@ class SolverWorker:
                 self.replies.put(reply)
             with self._lock:
                 self._busy = False
+            self._emit("done", req.id)
+
+    def _emit(self, *event):
+        if self.events is not None:
+            self.events(event)
 
     def busy_seconds(self):
         """How long the running solve has been going (0 when idle)."""
@@ -569,6 +582,227 @@ class SolverWorker:
         b, islands = self._boundary[1], self._boundary[2]
         return SolveReply(req, V=res.V, U=res.U, stats=stats, ok=res.ok, magnitude=mag,
                           boundary=None if b is None else (res.V[b[0]], b[1]), islands=islands)
+
+
+# ---------------------------------------------------------------------------
+# The solver process
+# ---------------------------------------------------------------------------
+def _pack(reply, mesh):
+    """``(reply without its per-vertex arrays, (rows, V, U, |U|) on the rows that moved))``.
+
+    What crosses the pipe follows the support, not the mesh; :func:`_unpack`
+    rebuilds the same arrays bit for bit (the other rows are the mesh's own
+    and zeros).
+    """
+    if reply.V is None:
+        return reply, None
+    moved = np.flatnonzero(np.any(reply.U != 0, axis=1) | np.any(reply.V != mesh.V, axis=1))
+    mag = None if reply.magnitude is None else reply.magnitude[moved]
+    return replace(reply, V=None, U=None, magnitude=None), (moved, reply.V[moved], reply.U[moved], mag)
+
+
+def _unpack(reply, rows, mesh):
+    if rows is None:
+        return reply
+    moved, Vr, Ur, mr = rows
+    V = mesh.V.copy()
+    V[moved] = Vr
+    U = np.zeros_like(mesh.V)
+    U[moved] = Ur
+    mag = None
+    if mr is not None:
+        mag = np.zeros(len(mesh.V))
+        mag[moved] = mr
+    return replace(reply, V=V, U=U, magnitude=mag)
+
+
+def _serve(conn, mesh):
+    """The solver process: a :class:`SolverWorker` fed from ``conn``; its replies and events go back on it."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)       # Ctrl+C is the app's to handle; it stops us
+    lock = threading.Lock()
+
+    def send(msg):
+        with lock:
+            try:
+                conn.send(msg)
+            except (OSError, ValueError):              # the app has gone
+                pass
+
+    class Out:
+        def put(self, reply):
+            send(("reply",) + _pack(reply, mesh))
+
+    worker = SolverWorker(mesh, replies=Out(), events=send)
+    try:
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                break
+            except Exception as exc:                   # (a setting that does not unpickle here)
+                print(f"lqh-app: warning: the solver process ignored a message it could not read ({exc})",
+                      file=sys.stderr)
+                continue
+            if msg[0] == "submit":
+                worker.submit(msg[1], keep_id=True)
+            elif msg[0] == "set":
+                setattr(worker, msg[1], msg[2])
+            else:                                      # "stop"
+                break
+    finally:
+        worker.stop()
+
+
+def _exit_reason(code):
+    import signal
+    if code is None:
+        return "it did not answer"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit status {code}"
+
+
+class SolverProcess:
+    """:class:`SolverWorker`'s interface, with the solver in a process of its own.
+
+    polyscope's frame loop holds the GIL for the whole frame (the render and,
+    in a window, the wait for the screen's refresh), so a solver *thread* ran
+    only in the gaps the frames left it: headlessly, a warm solve the worker
+    does in 3 ms took 94 ms in the app, and the app had to pause every frame to
+    let it run at all. A process has its own interpreter. It runs a
+    :class:`SolverWorker` (so the newest request still wins, and superseded
+    canonical solves are still cancelled); this object numbers the requests,
+    relays them down a pipe, and a reader thread puts the replies in
+    ``replies``, rebuilt from the rows that moved. If the process dies (a
+    crash in native code), the request in flight gets an error reply, and the
+    next request starts a new process; the app and its session live on.
+
+    ``fault`` and ``cancel_after`` are passed on to the process's worker (a
+    ``fault`` must be picklable).
+    """
+
+    def __init__(self, mesh):
+        self.mesh = mesh
+        self.replies = queue.Queue()
+        self._lock = threading.Lock()
+        self._next_id = 0
+        self._done = 0                     # every request up to this id is answered or dropped
+        self._current = None               # (id, monotonic start) of the solve running
+        self._last = None                  # the newest request: it gets the error if the process dies
+        self._settings = {}                # sent again to a new process
+        self._proc = self._conn = None
+        self._stopping = False
+        self.setting_up = True
+        self._start()
+
+    def _start(self):
+        import multiprocessing as mp
+        ctx = mp.get_context("spawn")          # never fork a process that holds an OpenGL context
+        conn, child = ctx.Pipe()
+        proc = ctx.Process(target=_serve, args=(child, self.mesh), name="lqh-solver", daemon=True)
+        self.setting_up = True
+        proc.start()
+        child.close()
+        for key, value in self._settings.items():
+            conn.send(("set", key, value))
+        self._proc, self._conn = proc, conn
+        threading.Thread(target=self._read, args=(conn, proc), name="lqh-solver-replies", daemon=True).start()
+
+    def _read(self, conn, proc):
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                break
+            kind = msg[0]
+            if kind == "reply":
+                self.replies.put(_unpack(msg[1], msg[2], self.mesh))
+            elif kind == "ready":
+                self.setting_up = False
+            elif kind == "start":
+                with self._lock:
+                    self._current = (msg[1], msg[2])
+            elif kind == "done":
+                with self._lock:
+                    self._done = max(self._done, msg[1])
+                    if self._current is not None and self._current[0] <= msg[1]:
+                        self._current = None
+        if self._stopping:
+            return
+        proc.join(timeout=2)
+        with self._lock:
+            if self._proc is not proc:
+                return
+            last = self._last
+            lost = last is not None and self._done < last.id
+            self._done, self._current = self._next_id, None
+            self._proc = None                  # the next request starts a new process
+        self.setting_up = False
+        if lost:
+            self.replies.put(SolveReply(last, error=f"the solver process stopped ({_exit_reason(proc.exitcode)}); "
+                                                    "the next edit starts a new one"))
+
+    def submit(self, req):
+        with self._lock:
+            self._next_id += 1
+            req.id = self._next_id
+            self._last = req
+            dead = self._proc is None and not self._stopping
+        if dead:
+            self._start()
+        try:
+            self._conn.send(("submit", req))
+        except (OSError, ValueError):          # it died: the reader answers this request with the error
+            pass
+        return req.id
+
+    @property
+    def idle(self):
+        with self._lock:
+            return self._done >= self._next_id
+
+    def busy_seconds(self):
+        """How long the running solve has been going (0 when idle)."""
+        with self._lock:
+            if self._done >= self._next_id or self._current is None:
+                return 0.0
+            return time.monotonic() - self._current[1]
+
+    @property
+    def pid(self):
+        return None if self._proc is None else self._proc.pid
+
+    def _set(self, key, value):
+        self._settings[key] = value
+        if self._proc is not None:
+            try:
+                self._conn.send(("set", key, value))
+            except (OSError, ValueError):
+                pass
+
+    fault = property(lambda self: self._settings.get("fault"), lambda self, f: self._set("fault", f))
+    cancel_after = property(lambda self: self._settings.get("cancel_after", float("inf")),
+                            lambda self, s: self._set("cancel_after", s))
+
+    def stop(self):
+        self._stopping = True
+        proc, conn = self._proc, self._conn
+        self._proc = None
+        if proc is None:
+            return
+        try:
+            conn.send(("stop",))
+        except (OSError, ValueError):
+            pass
+        proc.join(timeout=1.0)
+        if proc.is_alive():                    # mid-solve: it holds nothing of the user's
+            proc.terminate()
+            proc.join(timeout=2.0)
+        conn.close()
 
 
 # ---------------------------------------------------------------------------

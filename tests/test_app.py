@@ -166,8 +166,9 @@ def test_bad_mesh_load_keeps_the_current_mesh(tmp_path, sphere):
 
 FAULT = """
 import sys, numpy as np, polyscope as ps, lqh
+sys.path.insert(0, "tests")
 from lqh.app import App
-from lqh.errors import SolverError
+from solver_faults import Raise
 ps.set_use_prefs_file(False); ps.set_allow_headless_backends(True); ps.init("openGL3_egl")
 ps.set_window_size(800, 600); ps.set_frame_tick_limit_fps_mode("ignore_limits")
 app = App(lqh.read_mesh(sys.argv[1]))
@@ -175,9 +176,7 @@ ps.set_user_callback(app.callback)
 app.session.set_handles([int(sys.argv[2])]); app.session.set_transform([0, 0, 0.2]); app.submit(); app.wait_solve()
 good = app.V_shown.copy()
 assert not app.warning and np.any(good != app.session.mesh.V)
-def fault(req):
-    raise SolverError("injected: singular window system")
-app.worker.fault = fault
+app.worker.fault = Raise("injected: singular window system")      # (in the solver process)
 app.session.set_transform([0, 0.1, 0.3]); app.submit(); app.wait_solve()
 assert "injected" in app.warning, app.warning
 assert np.array_equal(app.V_shown, good)                    # the last good result stays
@@ -311,3 +310,19 @@ def test_crash_then_restore(tmp_path, sphere):
     # a clean exit leaves no offer behind
     code, ev, err = run_app(tmp_path, [{"report": True}], mesh=path)
     assert code == 0 and not any(e["event"] == "restore_available" for e in ev)
+
+
+def test_app_bench_runs_both_solver_designs(tmp_path, sphere):
+    """python -m lqh.app_bench end to end on a small mesh: its four rows, each with frame statistics; the
+    drags with the solver on report the solve times of the solves they showed."""
+    path, V, F = sphere
+    p = subprocess.run([sys.executable, "-m", "lqh.app_bench", str(path), "--steps", "30", "--size", "320", "240",
+                        "--json"], capture_output=True, text=True, timeout=300, cwd=ROOT, env=app_env(tmp_path))
+    assert p.returncode == 0, p.stderr[-2000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    runs = [r["run"] for r in out["rows"]]
+    assert runs == ["idle (no input, no solver)", "drag, solver off", "drag, solver process",
+                    "drag, solver thread (before)"]
+    for r in out["rows"]:
+        assert np.isfinite(r["frame_ms"]["median"]) and r["frame_ms"]["median"] > 0
+        assert (r["solve_ms"] is None) == (r["solves_applied"] == 0)

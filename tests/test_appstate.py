@@ -1,4 +1,4 @@
-"""The app's state without a window: edits, undo/redo, sessions, the worker thread, PNG files."""
+"""The app's state without a window: edits, undo/redo, sessions, the solver worker (thread and process), PNG files."""
 import json
 import time
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.appstate import Params, Session, SolverWorker, read_png, support_boundary, write_png
+from lqh.appstate import Params, Session, SolverProcess, SolverWorker, read_png, support_boundary, write_png
 from lqh.app import check_script
 from lqh.errors import InputError
 from lqh.mesh import Mesh
@@ -80,9 +80,13 @@ def test_params_and_scripts_are_checked():
             check_script(bad)
 
 
-def test_worker_coalesces_and_answers_the_newest(session):
+WORKERS = pytest.mark.parametrize("Worker", [SolverWorker, SolverProcess], ids=["thread", "process"])
+
+
+@WORKERS
+def test_worker_coalesces_and_answers_the_newest(session, Worker):
     s = session
-    w = SolverWorker(s.mesh)
+    w = Worker(s.mesh)
     try:
         s.set_handles([0])
         ids = []
@@ -145,24 +149,24 @@ def test_default_mesh_asset_is_generated_by_the_project():
     np.testing.assert_array_equal(m.F, F)
 
 
-def test_a_superseded_canonical_solve_is_cancelled(session):
-    import threading
+@WORKERS
+def test_a_superseded_canonical_solve_is_cancelled(session, Worker, tmp_path):
     from lqh.errors import Cancelled
+    from solver_faults import HoldCanonical
     s = session
     s.set_handles([0])
     s.set_transform([0, 0, 0.2])
-    w = SolverWorker(s.mesh)
-    gate = threading.Event()
+    w = Worker(s.mesh)
+    gate = tmp_path / "gate"
     try:
-        def hold(req):                       # keep the first (canonical) request until the second is queued
-            if req.canonical:
-                gate.wait(10)
-        w.fault = hold
+        w.fault = HoldCanonical(gate)        # keep the first (canonical) request until the second is queued
         a = w.submit(s.request(canonical=True))
-        time.sleep(0.2)
+        t0 = time.time()
+        while w.busy_seconds() == 0.0 and time.time() - t0 < 60:     # it has started
+            time.sleep(0.01)
         s.set_transform([0, 0, 0.25], record=False)
         b = w.submit(s.request())
-        gate.set()
+        gate.touch()
         reply = w.replies.get(timeout=60)
         assert reply.request.id == b and reply.ok                 # the stale canonical solve gave no reply
         assert w.replies.empty() and a < b
@@ -174,3 +178,56 @@ def test_a_superseded_canonical_solve_is_cancelled(session):
         d.deform(offsets=[[0, 0, 0.2]], lam=3e3)
     d.should_stop = None
     assert d.deform(offsets=[[0, 0, 0.2]], lam=3e3).ok          # and nothing was left half-done
+
+
+def test_the_solver_process_comes_back_after_a_crash(session):
+    """A crash in the solver process (here SIGKILL) answers the request in flight with an error, and the
+    next request starts a new process that solves it; the caller's side lives on."""
+    import os
+    import signal
+    from solver_faults import HoldCanonical
+    s = session
+    s.set_handles([0])
+    s.set_transform([0, 0, 0.2])
+    w = SolverProcess(s.mesh)
+    try:
+        w.fault = HoldCanonical("/nonexistent/gate", timeout=60)
+        a = w.submit(s.request(canonical=True))
+        t0 = time.time()
+        while w.busy_seconds() == 0.0 and time.time() - t0 < 60:
+            time.sleep(0.01)
+        pid = w.pid
+        os.kill(pid, signal.SIGKILL)
+        r = w.replies.get(timeout=30)
+        assert r.request.id == a and not r.ok and "SIGKILL" in r.error and w.idle
+        w.fault = None
+        b = w.submit(s.request())
+        r = w.replies.get(timeout=120)
+        assert r.request.id == b and r.ok and w.pid not in (None, pid)
+        ref = lqh.Deformer(s.mesh.V, s.mesh.F).set_handles([[0]]).deform(offsets=[[0, 0, 0.2]], radius=0.25)
+        np.testing.assert_allclose(r.V, ref.V, atol=1e-9)
+    finally:
+        w.stop()
+
+
+def test_a_process_reply_is_rebuilt_bit_for_bit(session):
+    """Only the rows that moved cross the pipe; the arrays rebuilt from them are the solver's own."""
+    from dataclasses import replace as dc_replace
+    from lqh.appstate import SolveReply, _pack, _unpack
+    s = session
+    n = len(s.mesh.V)
+    rng = np.random.default_rng(1)
+    U = np.zeros((n, 3))
+    rows = rng.choice(n, 40, replace=False)
+    U[rows] = rng.normal(size=(40, 3))
+    V = s.mesh.V.copy()
+    V[rows] += U[rows]
+    mag = np.zeros(n)
+    mag[rows] = np.linalg.norm(U[rows], axis=1)
+    r = SolveReply(s.request(), V=V, U=U, ok=True, magnitude=mag, stats={"status": "solved"})
+    small, packed = _pack(r, s.mesh)
+    assert small.V is None and len(packed[0]) == 40
+    back = _unpack(small, packed, s.mesh)
+    for a, b in ((back.V, V), (back.U, U), (back.magnitude, mag)):
+        assert a.tobytes() == b.tobytes()
+    assert _unpack(*_pack(dc_replace(r, V=None, U=None), s.mesh), s.mesh).V is None
