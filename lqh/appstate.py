@@ -15,6 +15,7 @@ import os
 import queue
 import threading
 import time
+import types
 import zlib
 import struct
 import sys
@@ -705,7 +706,15 @@ class SolverProcess:
         conn, child = ctx.Pipe()
         proc = ctx.Process(target=_serve, args=(child, self.mesh), name="lqh-solver", daemon=True)
         self.setting_up = True
-        proc.start()
+        # A spawned child runs the parent's main script again unless it is hidden; the solver needs
+        # only lqh, and a script that uses the app without an `if __name__ == "__main__"` guard
+        # would otherwise start itself over in the child.
+        main = sys.modules.get("__main__")
+        sys.modules["__main__"] = types.ModuleType("__main__")
+        try:
+            proc.start()
+        finally:
+            sys.modules["__main__"] = main
         child.close()
         for key, value in self._settings.items():
             conn.send(("set", key, value))

@@ -231,3 +231,34 @@ def test_a_process_reply_is_rebuilt_bit_for_bit(session):
     for a, b in ((back.V, V), (back.U, U), (back.magnitude, mag)):
         assert a.tobytes() == b.tobytes()
     assert _unpack(*_pack(dc_replace(r, V=None, U=None), s.mesh), s.mesh).V is None
+
+
+def test_a_script_without_a_main_guard_is_not_run_again_by_the_solver_process(tmp_path):
+    """The solver process is spawned; it must not run the parent's main script again (a user's script
+    that drives the app or its worker without `if __name__ == "__main__"` would start over in it)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    V, F = lqh.icosphere(2)
+    lqh.write_mesh(tmp_path / "m.obj", V, F)
+    marker = tmp_path / "runs.txt"
+    script = tmp_path / "noguard.py"
+    script.write_text(f"""
+import lqh
+from lqh.appstate import Session, SolverProcess
+with open({str(marker)!r}, "a") as fh:
+    fh.write("run\\n")
+s = Session(lqh.read_mesh({str(tmp_path / "m.obj")!r}))
+s.set_handles([0])
+s.set_transform([0, 0, 0.1])
+w = SolverProcess(s.mesh)
+w.submit(s.request())
+r = w.replies.get(timeout=120)
+w.stop()
+print("ok" if r.ok else r.error)
+""")
+    root = Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=root,
+                       env={**__import__("os").environ, "PYTHONPATH": str(root)})
+    assert p.stdout.strip().endswith("ok"), p.stderr[-2000:]
+    assert marker.read_text() == "run\n"
