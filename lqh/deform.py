@@ -218,6 +218,9 @@ class Deformer:
         self._canonical = False
         self.should_stop = None         # optional callable; True stops a solve with lqh.errors.Cancelled
         self._radius_cache = None       # (key, values, R, mode) -> scalar lam
+        # (key, mode, values, R) -> the scalar lam a canonical search found: that search starts from
+        # the first guess and every step is a canonical field, so its answer depends on the key alone
+        self._canonical_radius = None
 
     # -- setting up the edit ------------------------------------------
     def set_handles(self, groups, fixed=None):
@@ -560,6 +563,11 @@ class Deformer:
         p_law = 1.0 if scalar else np.abs(self.handle_displacements()).max() / self.scale
         _, key = self._constraint_key()
         ck = (key, mode, None if q is None else q.tobytes(), R)
+        if self._canonical and scalar and self._canonical_radius is not None and self._canonical_radius[0] == ck:
+            # the search would find the same lam again (the app's solve after every drag at a fixed radius)
+            s = self._canonical_radius[1]
+            U, parts, solves = self._solve(mode, s * factor, lam_scalar=s)
+            return s * factor, U, parts, solves
         cached = self._radius_cache
         if cached is not None and cached[0] == ck and not self._canonical:
             if scalar:                                      # the same scalar field: no search
@@ -587,6 +595,8 @@ class Deformer:
         (err, s, U, parts), total = self._search(
             lambda sv: self._solve(mode, sv * factor, lam_scalar=sv if scalar else None), s, R, r_h, k)
         self._radius_cache = (ck, s, p_law)
+        if self._canonical and scalar and all(_ok(p.status) for p in parts):
+            self._canonical_radius = (ck, s)
         return s * factor, U, parts, total + (n_proxy if proxy else 0)
 
     def _prepare_radius(self, R, r_h, k):
@@ -599,7 +609,8 @@ class Deformer:
         _, key = self._constraint_key()
         q = np.ones(len(self.handle_vertices()))
         ck = (key, "grouped", q.tobytes(), R)
-        if self._radius_cache is not None and self._radius_cache[0] == ck and not self._canonical:
+        if self._radius_cache is not None and self._radius_cache[0] == ck and (
+                not self._canonical or (self._canonical_radius is not None and self._canonical_radius[0] == ck)):
             return 0
 
         def solve(sv):
@@ -610,6 +621,8 @@ class Deformer:
         (err, s, _, parts), total = self._search(solve, s0, R, r_h, k)
         if all(_ok(p.status) for p in parts):
             self._radius_cache = (ck, s, 1.0)
+            if self._canonical:
+                self._canonical_radius = (ck, s)
         return total
 
     def _search(self, solve, s, R, r_h, k):

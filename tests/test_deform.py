@@ -277,6 +277,25 @@ def test_canonical_results_do_not_depend_on_history(sphere, mode, rotate):
     assert np.array_equal(ra.V, rb.V)
 
 
+def test_a_canonical_radius_solve_reuses_its_search(sphere):
+    """At a fixed radius a translated group's canonical lam depends on the handles and the radius only, so
+    the canonical solve the app makes after every drag finds it without searching again (one field solve),
+    with the same bits as a fresh Deformer's search."""
+    V, F = sphere
+    H = ring(F, 9)
+    a = Deformer(V, F).set_handles([H])
+    a.deform(offsets=[[0, 0.1, 0.2]], radius=0.3, canonical=True)
+    for t in (0.05, 0.3, 0.12):                          # a drag
+        a.deform(offsets=[[0, t, 0.1]], radius=0.3)
+    again = a.deform(offsets=[[0, 0.2, 0.05]], radius=0.3, canonical=True)
+    fresh = Deformer(V, F).set_handles([H]).deform(offsets=[[0, 0.2, 0.05]], radius=0.3, canonical=True)
+    assert again.ok and fresh.ok and fresh.solves > 1    # (a search of several solves)
+    assert again.solves == 1
+    assert again.lam == fresh.lam and np.array_equal(again.V, fresh.V)
+    other = a.deform(offsets=[[0, 0.2, 0.05]], radius=0.25, canonical=True)     # another radius: a search
+    assert other.solves > 1 and other.ok
+
+
 def test_group_block_step_fixes_a_small_row_far_from_stationary():
     """A rim row with a tiny norm, pointing the right way but of the wrong size, is a
     state where damped Newton stalls (a blob rotation drag stopped at KKT 7e-2 so): the
