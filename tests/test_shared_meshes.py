@@ -53,7 +53,9 @@ def test_real_mesh_local_and_osqp_match_clarabel(name, disc):
         lam = lam_for_radius(local.E, handle, 1.0, frac * np.sqrt(local.E.area))
         if (name, disc, target) in FLOATING_POINT_FLOOR:
             res = local.backend("local").solve(local.problem([handle], [1.0], lam))
-            assert res.status == "inaccurate" and res.kkt is None   # never claimed as solved
+            # never claimed as solved; the residual it got to is reported (the field layer keeps
+            # this field when the whole-mesh fallback ends further from the optimum)
+            assert res.status == "inaccurate" and res.kkt is not None and res.kkt > 1e-6
             continue
         res = local.solve([handle], [1.0], lam)
         assert res.status == "solved", res.message
