@@ -29,14 +29,13 @@ import argparse
 import json
 import os
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
 from .appstate import (ASSETS, DEFAULT_MESH, DISCRETIZATIONS, ENERGIES, MODES, SOLVERS, Params, Session, SolverProcess,
-                       SolverWorker, write_png)
+                       SolverWorker, run_in_process, write_png)
 from .errors import InputError, LqhError
 
 ACTIONS = {
@@ -83,22 +82,19 @@ _LAM_RANGE = {"consistent": (1.0, 1e9), "paper": (1e-4, 1e4)}
 _PANEL_W = 360
 
 
-def _in_background(fn):
-    """Run ``fn()`` on a daemon thread; returns ``(thread, box)``, and ``box`` gets ``"out"`` or a
-    one-line ``"error"`` (an unexpected exception too: the app must outlive it)."""
-    box = {}
-
-    def work():
-        try:
-            box["out"] = fn()
-        except LqhError as exc:
-            box["error"] = str(exc)
-        except Exception as exc:
-            box["error"] = f"{type(exc).__name__}: {exc}"
-
-    t = threading.Thread(target=work, daemon=True)
-    t.start()
-    return t, box
+def _merge_both(source, target):
+    """Both merges of ``source`` onto ``target``: {field: (merged mesh, report, |correction| per vertex)}."""
+    from .merge import merge
+    from .mesh import read_mesh
+    src, tgt = read_mesh(source), read_mesh(target)
+    out = {}
+    for fld in ("harmonic", "localized"):
+        m, rep = merge(src, tgt, field=fld)
+        mag = np.zeros(len(m.V))
+        s2o = rep.source_to_output
+        mag[s2o] = np.sqrt(((m.V[s2o] - src.V) ** 2).sum(axis=1))
+        out[fld] = (m, rep, mag)
+    return out
 
 
 def _pick_vertex(ps, mesh_name, xy, clouds=None):
@@ -313,7 +309,7 @@ class App:
     def load_mesh(self, path, wait=False):
         """Read and set up a mesh in the background; a bad file keeps the current mesh."""
         from .mesh import read_mesh
-        t, box = _in_background(lambda: read_mesh(path))
+        t, box = run_in_process(read_mesh, str(path), name="lqh-load")
         self.loading = (t, box, str(path))
         self.notice = f"loading {path} ..."
         if wait:
@@ -466,21 +462,8 @@ class App:
 
     # -- the merge view ---------------------------------------------------
     def run_merge(self, source, target, wait=False):
-        """Merge ``source`` onto ``target`` with both fields in the background, then show the result."""
-        def work():
-            from .merge import merge
-            from .mesh import read_mesh
-            src, tgt = read_mesh(source), read_mesh(target)
-            out = {}
-            for fld in ("harmonic", "localized"):
-                m, rep = merge(src, tgt, field=fld)
-                mag = np.zeros(len(m.V))
-                s2o = rep.source_to_output
-                mag[s2o] = np.sqrt(((m.V[s2o] - src.V) ** 2).sum(axis=1))
-                out[fld] = (m, rep, mag)
-            return out
-
-        self._merge_job = _in_background(work)
+        """Merge ``source`` onto ``target`` with both fields in a process of its own, then show the result."""
+        self._merge_job = run_in_process(_merge_both, str(source), str(target), name="lqh-merge")
         self.notice = f"merging {Path(source).name} onto {Path(target).name} ..."
         if wait:
             self._merge_job[0].join()

@@ -655,6 +655,76 @@ def _serve(conn, mesh):
         worker.stop()
 
 
+def _spawn(target, args, name):
+    """Start ``target(conn, *args)`` in a spawned daemon process; returns ``(our end of the pipe, process)``.
+
+    Spawn, never fork: the app's process holds an OpenGL context. A spawned
+    child runs the parent's main script again unless it is hidden while the
+    child starts; the child needs only lqh, and a script that uses the app
+    without an ``if __name__ == "__main__"`` guard would start itself over.
+    """
+    import multiprocessing as mp
+    ctx = mp.get_context("spawn")
+    conn, child = ctx.Pipe()
+    proc = ctx.Process(target=target, args=(child,) + tuple(args), name=name, daemon=True)
+    main = sys.modules.get("__main__")
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        proc.start()
+    finally:
+        sys.modules["__main__"] = main
+    child.close()
+    return conn, proc
+
+
+def _one_shot(conn, fn, args):
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        out = ("out", fn(*args))
+    except LqhError as exc:
+        out = ("error", str(exc))
+    except Exception as exc:
+        out = ("error", f"{type(exc).__name__}: {exc}")
+    try:
+        conn.send(out)
+    except Exception as exc:                            # (a result that does not pickle)
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+
+
+def run_in_process(fn, *args, name="lqh-job"):
+    """``fn(*args)`` in a process of its own; returns ``(thread, box)`` at once.
+
+    The thread ends when ``box`` has ``"out"`` (the result) or a one-line
+    ``"error"``, also when the process dies. The app runs mesh loads and
+    merges so: a thread of its own process gets the GIL only between
+    polyscope's frames (measured headlessly on the horse: a 1.6 s merge took
+    22 s while frames drew, a 0.09 s load 14.5 s). ``fn`` and ``args`` must
+    be picklable (a module-level function).
+    """
+    box = {}
+
+    def wait():
+        try:
+            conn, proc = _spawn(_one_shot, (fn, args), name)
+        except OSError as exc:
+            box["error"] = f"could not start a process: {exc}"
+            return
+        try:
+            kind, value = conn.recv()
+            box[kind] = value
+        except (EOFError, OSError):
+            proc.join(timeout=2)
+            box["error"] = f"the {name} process stopped ({_exit_reason(proc.exitcode)})"
+        finally:
+            conn.close()
+            proc.join(timeout=5)
+
+    t = threading.Thread(target=wait, name=name, daemon=True)
+    t.start()
+    return t, box
+
+
 def _exit_reason(code):
     import signal
     if code is None:
@@ -701,21 +771,8 @@ class SolverProcess:
         self._start()
 
     def _start(self):
-        import multiprocessing as mp
-        ctx = mp.get_context("spawn")          # never fork a process that holds an OpenGL context
-        conn, child = ctx.Pipe()
-        proc = ctx.Process(target=_serve, args=(child, self.mesh), name="lqh-solver", daemon=True)
         self.setting_up = True
-        # A spawned child runs the parent's main script again unless it is hidden; the solver needs
-        # only lqh, and a script that uses the app without an `if __name__ == "__main__"` guard
-        # would otherwise start itself over in the child.
-        main = sys.modules.get("__main__")
-        sys.modules["__main__"] = types.ModuleType("__main__")
-        try:
-            proc.start()
-        finally:
-            sys.modules["__main__"] = main
-        child.close()
+        conn, proc = _spawn(_serve, (self.mesh,), "lqh-solver")
         for key, value in self._settings.items():
             conn.send(("set", key, value))
         self._proc, self._conn = proc, conn

@@ -262,3 +262,21 @@ print("ok" if r.ok else r.error)
                        env={**__import__("os").environ, "PYTHONPATH": str(root)})
     assert p.stdout.strip().endswith("ok"), p.stderr[-2000:]
     assert marker.read_text() == "run\n"
+
+
+def test_run_in_process_result_error_and_death(tmp_path):
+    """The app's loads and merges run in a process of their own: a result comes back, an error is one line,
+    and a process that dies is reported, never waited for."""
+    import os
+    from lqh.appstate import run_in_process
+    t, box = run_in_process(lqh.icosphere, 1)
+    t.join(120)
+    V, F = box["out"]
+    ref = lqh.icosphere(1)
+    assert np.array_equal(V, ref[0]) and np.array_equal(F, ref[1])
+    t, box = run_in_process(lqh.read_mesh, str(tmp_path / "nope.obj"), name="lqh-load")
+    t.join(120)
+    assert "out" not in box and "nope.obj" in box["error"] and "\n" not in box["error"]
+    t, box = run_in_process(os._exit, 3, name="lqh-merge")
+    t.join(120)
+    assert not t.is_alive() and box == {"error": "the lqh-merge process stopped (exit status 3)"}
