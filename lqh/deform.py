@@ -561,8 +561,7 @@ class Deformer:
         scalar = vec is not None
         factor = size / self.scale if (scalar and mode == "grouped") else 1.0     # lam = s * factor
         p_law = 1.0 if scalar else np.abs(self.handle_displacements()).max() / self.scale
-        _, key = self._constraint_key()
-        ck = (key, mode, None if q is None else q.tobytes(), R)
+        ck = self._radius_key(mode, q, R)
         if self._canonical and scalar and self._canonical_radius is not None and self._canonical_radius[0] == ck:
             # the search would find the same lam again (the app's solve after every drag at a fixed radius)
             s = self._canonical_radius[1]
@@ -594,10 +593,20 @@ class Deformer:
             s = sp_ * pmax / self.scale
         (err, s, U, parts), total = self._search(
             lambda sv: self._solve(mode, sv * factor, lam_scalar=sv if scalar else None), s, R, r_h, k)
+        if scalar and not np.any(vec):
+            # field mode before a drag: nothing moves, so the search measured no extent and its
+            # answer is only its first guess; the first drag searches for real
+            return s * factor, U, parts, total
         self._radius_cache = (ck, s, p_law)
         if self._canonical and scalar and all(_ok(p.status) for p in parts):
             self._canonical_radius = (ck, s)
         return s * factor, U, parts, total + (n_proxy if proxy else 0)
+
+    def _radius_key(self, mode, q, R):
+        """What a radius search's answer depends on: the constraints, the groups (their centroids
+        measure the extent), the tolerance, the mode, the handle values and the radius."""
+        _, key = self._constraint_key()
+        return (key, tuple(len(g) for g in self.groups), self.tol, mode, None if q is None else q.tobytes(), R)
 
     def _prepare_radius(self, R, r_h, k):
         """Before the first drag of one group: find the scalar lam for radius R now.
@@ -606,9 +615,8 @@ class Deformer:
         needs no drag yet; done while the user is still selecting handles, it
         makes the first drag step as cheap as the others. Returns the solves made.
         """
-        _, key = self._constraint_key()
         q = np.ones(len(self.handle_vertices()))
-        ck = (key, "grouped", q.tobytes(), R)
+        ck = self._radius_key("grouped", q, R)
         if self._radius_cache is not None and self._radius_cache[0] == ck and (
                 not self._canonical or (self._canonical_radius is not None and self._canonical_radius[0] == ck)):
             return 0

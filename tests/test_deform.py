@@ -371,3 +371,27 @@ def test_rotation_drag_with_a_large_support_stays_certified(lam, steps):
         assert res.status == "solved" and res.kkt_residual <= d.tol, (k, res.status, res.kkt_residual)
         assert group_kkt(d.E, lam, res.U / d.scale, free_vertices(d.E, region)) <= 1e-6   # written out apart
         assert len(res.support) > 2000
+
+
+def test_the_radius_caches_know_field_mode_before_a_drag_and_the_groups(sphere):
+    """Two cases a radius cache must not mix up (found in review): field mode before a drag, where
+    nothing moves and a search measures no extent, and handle groups that hold the same vertices
+    ([[a], [b]] against [[a, b]]: other centroids, so another extent for the same lam)."""
+    V, F = sphere
+    H = ring(F, 9)
+    a = Deformer(V, F, mode="field").set_handles([H])
+    a.deform(offsets=[[0, 0, 0]], radius=0.25, canonical=True)          # the app's solve at a Ctrl+click
+    a.deform(offsets=[[0, 0.05, 0.1]], radius=0.25)                     # a drag
+    got = a.deform(offsets=[[0, 0.05, 0.1]], radius=0.25, canonical=True)
+    ref = Deformer(V, F, mode="field").set_handles([H]).deform(offsets=[[0, 0.05, 0.1]], radius=0.25,
+                                                               canonical=True)
+    assert got.ok and got.lam == ref.lam and np.array_equal(got.V, ref.V)
+    assert abs(got.radius - 0.25) <= 0.05 * 0.25
+    i, j = 9, int(np.argmin(V[:, 2]))                                   # two far-apart vertices
+    off = [[0, 0.05, 0.1], [0, 0.05, 0.1]]
+    b = Deformer(V, F).set_handles([[i], [j]])
+    b.deform(offsets=off, radius=0.3, canonical=True)
+    b.set_handles([[i, j]])
+    got = b.deform(offsets=[off[0]], radius=0.3, canonical=True)
+    ref = Deformer(V, F).set_handles([[i, j]]).deform(offsets=[off[0]], radius=0.3, canonical=True)
+    assert got.ok and got.lam == ref.lam and np.array_equal(got.V, ref.V)
