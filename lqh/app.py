@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from .appstate import (ASSETS, DEFAULT_MESH, DISCRETIZATIONS, ENERGIES, MODES, SOLVERS, Params, Session, SolverProcess,
-                       SolverWorker, run_in_process, write_png)
+                       SolverWorker, merge_both, run_in_process, write_png)
 from .errors import InputError, LqhError
 
 ACTIONS = {
@@ -80,21 +80,6 @@ def _solver_worker(mesh):
 
 _LAM_RANGE = {"consistent": (1.0, 1e9), "paper": (1e-4, 1e4)}
 _PANEL_W = 360
-
-
-def _merge_both(source, target):
-    """Both merges of ``source`` onto ``target``: {field: (merged mesh, report, |correction| per vertex)}."""
-    from .merge import merge
-    from .mesh import read_mesh
-    src, tgt = read_mesh(source), read_mesh(target)
-    out = {}
-    for fld in ("harmonic", "localized"):
-        m, rep = merge(src, tgt, field=fld)
-        mag = np.zeros(len(m.V))
-        s2o = rep.source_to_output
-        mag[s2o] = np.sqrt(((m.V[s2o] - src.V) ** 2).sum(axis=1))
-        out[fld] = (m, rep, mag)
-    return out
 
 
 def _pick_vertex(ps, mesh_name, xy, clouds=None):
@@ -321,8 +306,8 @@ class App:
             return
         _, box, path = self.loading
         self.loading = None
-        if "error" in box:
-            self.notice = f"could not load {path}: {box['error']} (kept the current mesh)"
+        if "out" not in box:
+            self.notice = f"could not load {path}: {box.get('error', 'no result')} (kept the current mesh)"
             return
         self._set_mesh(box["out"])
         self.notice = f"loaded {path}"
@@ -463,7 +448,7 @@ class App:
     # -- the merge view ---------------------------------------------------
     def run_merge(self, source, target, wait=False):
         """Merge ``source`` onto ``target`` with both fields in a process of its own, then show the result."""
-        self._merge_job = run_in_process(_merge_both, str(source), str(target), name="lqh-merge")
+        self._merge_job = run_in_process(merge_both, str(source), str(target), name="lqh-merge")
         self.notice = f"merging {Path(source).name} onto {Path(target).name} ..."
         if wait:
             self._merge_job[0].join()
@@ -474,8 +459,8 @@ class App:
             return
         _, box = self._merge_job
         self._merge_job = None
-        if "error" in box:
-            self.notice = f"merge failed: {box['error']}"
+        if "out" not in box:
+            self.notice = f"merge failed: {box.get('error', 'no result')}"
             return
         self.merge_results = box["out"]
         self.notice = "merged: " + ", ".join(f"{f} moves {r.moved_source_vertices:,}/{r.source_vertices:,}"

@@ -617,8 +617,12 @@ def _unpack(reply, rows, mesh):
     return replace(reply, V=V, U=U, magnitude=mag)
 
 
-def _serve(conn, mesh):
-    """The solver process: a :class:`SolverWorker` fed from ``conn``; its replies and events go back on it."""
+def _serve(conn):
+    """The solver process: a :class:`SolverWorker` fed from ``conn`` (the mesh first, then requests).
+
+    Its replies and events go back on ``conn``; a reply that cannot be packed
+    or sent becomes an error reply, so every request gets an answer.
+    """
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)       # Ctrl+C is the app's to handle; it stops us
     lock = threading.Lock()
@@ -627,13 +631,27 @@ def _serve(conn, mesh):
         with lock:
             try:
                 conn.send(msg)
+                return True
             except (OSError, ValueError):              # the app has gone
-                pass
+                return True
+            except Exception:                          # (a message that does not pickle)
+                return False
 
     class Out:
         def put(self, reply):
-            send(("reply",) + _pack(reply, mesh))
+            try:
+                msg = ("reply",) + _pack(reply, mesh)
+            except Exception as exc:
+                msg = None
+                why = f"{type(exc).__name__}: {exc}"
+            if msg is None or not send(msg):
+                why = why if msg is None else "the result could not be sent back"
+                send(("reply", SolveReply(reply.request, error=why), None))
 
+    try:
+        mesh = conn.recv()
+    except Exception:
+        os._exit(1)
     worker = SolverWorker(mesh, replies=Out(), events=send)
     try:
         while True:
@@ -653,6 +671,11 @@ def _serve(conn, mesh):
                 break
     finally:
         worker.stop()
+    sys.stderr.flush()
+    os._exit(0)                  # at once: an interpreter's teardown with numba loaded takes ~0.3 s
+
+
+_SPAWN_LOCK = threading.Lock()
 
 
 def _spawn(target, args, name):
@@ -662,17 +685,20 @@ def _spawn(target, args, name):
     child runs the parent's main script again unless it is hidden while the
     child starts; the child needs only lqh, and a script that uses the app
     without an ``if __name__ == "__main__"`` guard would start itself over.
+    ``target`` and ``args`` must be picklable without ``__main__`` (keep
+    them small: ``start()`` waits until the child has read them).
     """
     import multiprocessing as mp
     ctx = mp.get_context("spawn")
     conn, child = ctx.Pipe()
     proc = ctx.Process(target=target, args=(child,) + tuple(args), name=name, daemon=True)
-    main = sys.modules.get("__main__")
-    sys.modules["__main__"] = types.ModuleType("__main__")
-    try:
-        proc.start()
-    finally:
-        sys.modules["__main__"] = main
+    with _SPAWN_LOCK:                                   # (two spawns at once would lose __main__)
+        main = sys.modules.get("__main__")
+        sys.modules["__main__"] = types.ModuleType("__main__")
+        try:
+            proc.start()
+        finally:
+            sys.modules["__main__"] = main
     child.close()
     return conn, proc
 
@@ -688,8 +714,15 @@ def _one_shot(conn, fn, args):
         out = ("error", f"{type(exc).__name__}: {exc}")
     try:
         conn.send(out)
+    except (OSError, ValueError):                       # the app has gone
+        pass
     except Exception as exc:                            # (a result that does not pickle)
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        try:
+            conn.send(("error", f"the result could not be sent back ({type(exc).__name__}: {exc})"))
+        except Exception:
+            pass
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def run_in_process(fn, *args, name="lqh-job"):
@@ -700,20 +733,20 @@ def run_in_process(fn, *args, name="lqh-job"):
     merges so: a thread of its own process gets the GIL only between
     polyscope's frames (measured headlessly on the horse: a 1.6 s merge took
     22 s while frames drew, a 0.09 s load 14.5 s). ``fn`` and ``args`` must
-    be picklable (a module-level function).
+    be picklable (a module-level function outside ``__main__``).
     """
     box = {}
 
     def wait():
         try:
             conn, proc = _spawn(_one_shot, (fn, args), name)
-        except OSError as exc:
-            box["error"] = f"could not start a process: {exc}"
+        except Exception as exc:
+            box["error"] = f"could not start the {name} process ({type(exc).__name__}: {exc})"
             return
         try:
             kind, value = conn.recv()
             box[kind] = value
-        except (EOFError, OSError):
+        except Exception:
             proc.join(timeout=2)
             box["error"] = f"the {name} process stopped ({_exit_reason(proc.exitcode)})"
         finally:
@@ -723,6 +756,24 @@ def run_in_process(fn, *args, name="lqh-job"):
     t = threading.Thread(target=wait, name=name, daemon=True)
     t.start()
     return t, box
+
+
+def merge_both(source, target):
+    """Both merges of ``source`` onto ``target`` (paths): {field: (merged mesh, report, |correction| per vertex)}.
+
+    The app's merge view runs this with :func:`run_in_process`.
+    """
+    from .merge import merge
+    from .mesh import read_mesh
+    src, tgt = read_mesh(source), read_mesh(target)
+    out = {}
+    for fld in ("harmonic", "localized"):
+        m, rep = merge(src, tgt, field=fld)
+        mag = np.zeros(len(m.V))
+        s2o = rep.source_to_output
+        mag[s2o] = np.sqrt(((m.V[s2o] - src.V) ** 2).sum(axis=1))
+        out[fld] = (m, rep, mag)
+    return out
 
 
 def _exit_reason(code):
@@ -742,15 +793,17 @@ class SolverProcess:
 
     polyscope's frame loop holds the GIL for the whole frame (the render and,
     in a window, the wait for the screen's refresh), so a solver *thread* ran
-    only in the gaps the frames left it: headlessly, a warm solve the worker
-    does in 3 ms took 94 ms in the app, and the app had to pause every frame to
-    let it run at all. A process has its own interpreter. It runs a
+    only in the gaps the frames left it: headlessly, at a fixed lambda on the
+    horse it finished no solve in a 100-frame drag (``python -m
+    lqh.app_bench --lam``), and the app had to pause every frame to let it run
+    at all. A process has its own interpreter. It runs a
     :class:`SolverWorker` (so the newest request still wins, and superseded
-    canonical solves are still cancelled); this object numbers the requests,
-    relays them down a pipe, and a reader thread puts the replies in
-    ``replies``, rebuilt from the rows that moved. If the process dies (a
-    crash in native code), the request in flight gets an error reply, and the
-    next request starts a new process; the app and its session live on.
+    canonical solves are still cancelled); this object numbers the requests
+    and queues them for a sender thread (nothing here waits on the pipe: the
+    mesh goes first, while the child starts), and a reader thread puts the
+    replies in ``replies``, rebuilt from the rows that moved. If the process
+    dies (a crash in native code), the request in flight gets an error reply,
+    and the next request starts a new process; the app and its session live on.
 
     ``fault`` and ``cancel_after`` are passed on to the process's worker (a
     ``fault`` must be picklable).
@@ -762,33 +815,57 @@ class SolverProcess:
         self._lock = threading.Lock()
         self._next_id = 0
         self._done = 0                     # every request up to this id is answered or dropped
+        self._answered = 0                 # the newest request a reply came for
         self._current = None               # (id, monotonic start) of the solve running
         self._last = None                  # the newest request: it gets the error if the process dies
         self._settings = {}                # sent again to a new process
-        self._proc = self._conn = None
+        self._proc = None
+        self._outbox = None
         self._stopping = False
         self.setting_up = True
         self._start()
 
     def _start(self):
+        """A new process (under the lock's protection of the caller's bookkeeping, not the spawn itself)."""
         self.setting_up = True
-        conn, proc = _spawn(_serve, (self.mesh,), "lqh-solver")
+        conn, proc = _spawn(_serve, (), "lqh-solver")
+        outbox = queue.Queue()
+        outbox.put(self.mesh)
         for key, value in self._settings.items():
-            conn.send(("set", key, value))
-        self._proc, self._conn = proc, conn
+            outbox.put(("set", key, value))
+        self._proc, self._outbox = proc, outbox
+        threading.Thread(target=self._send, args=(conn, outbox), name="lqh-solver-requests", daemon=True).start()
         threading.Thread(target=self._read, args=(conn, proc), name="lqh-solver-replies", daemon=True).start()
+
+    @staticmethod
+    def _send(conn, outbox):
+        while True:
+            msg = outbox.get()
+            if msg is None:
+                return
+            try:
+                conn.send(msg)
+            except Exception:                  # it died: the reader answers the request in flight
+                return
 
     def _read(self, conn, proc):
         while True:
             try:
                 msg = conn.recv()
-            except (EOFError, OSError):
+            except Exception:                  # EOF: it stopped or died (or sent what does not unpickle)
                 break
             kind = msg[0]
             if kind == "reply":
-                self.replies.put(_unpack(msg[1], msg[2], self.mesh))
+                try:
+                    reply = _unpack(msg[1], msg[2], self.mesh)
+                except Exception as exc:       # pragma: no cover - a reply the child packed wrongly
+                    reply = SolveReply(msg[1].request, error=f"{type(exc).__name__}: {exc}")
+                with self._lock:
+                    self._answered = max(self._answered, reply.request.id)
+                self.replies.put(reply)
             elif kind == "ready":
-                self.setting_up = False
+                if self._proc is proc:
+                    self.setting_up = False
             elif kind == "start":
                 with self._lock:
                     self._current = (msg[1], msg[2])
@@ -797,6 +874,7 @@ class SolverProcess:
                     self._done = max(self._done, msg[1])
                     if self._current is not None and self._current[0] <= msg[1]:
                         self._current = None
+        conn.close()
         if self._stopping:
             return
         proc.join(timeout=2)
@@ -804,10 +882,12 @@ class SolverProcess:
             if self._proc is not proc:
                 return
             last = self._last
-            lost = last is not None and self._done < last.id
+            lost = last is not None and max(self._done, self._answered) < last.id
             self._done, self._current = self._next_id, None
             self._proc = None                  # the next request starts a new process
-        self.setting_up = False
+            self.setting_up = False
+            if self._outbox is not None:
+                self._outbox.put(None)         # (ends its sender thread)
         if lost:
             self.replies.put(SolveReply(last, error=f"the solver process stopped ({_exit_reason(proc.exitcode)}); "
                                                     "the next edit starts a new one"))
@@ -817,13 +897,17 @@ class SolverProcess:
             self._next_id += 1
             req.id = self._next_id
             self._last = req
-            dead = self._proc is None and not self._stopping
-        if dead:
-            self._start()
-        try:
-            self._conn.send(("submit", req))
-        except (OSError, ValueError):          # it died: the reader answers this request with the error
-            pass
+            if self._proc is None and not self._stopping:
+                try:
+                    self._start()
+                except Exception as exc:       # (no process could be started: say so, and try again next time)
+                    self._done = self._next_id
+                    self.replies.put(SolveReply(req, error=f"could not start the solver process "
+                                                           f"({type(exc).__name__}: {exc})"))
+                    return req.id
+            outbox = self._outbox
+        if outbox is not None and not self._stopping:
+            outbox.put(("submit", req))
         return req.id
 
     @property
@@ -840,35 +924,38 @@ class SolverProcess:
 
     @property
     def pid(self):
-        return None if self._proc is None else self._proc.pid
+        proc = self._proc
+        return None if proc is None else proc.pid
 
     def _set(self, key, value):
+        import pickle
+        pickle.dumps(value)                    # refuse here what cannot reach the process
         self._settings[key] = value
-        if self._proc is not None:
-            try:
-                self._conn.send(("set", key, value))
-            except (OSError, ValueError):
-                pass
+        if self._outbox is not None and self._proc is not None:
+            self._outbox.put(("set", key, value))
 
     fault = property(lambda self: self._settings.get("fault"), lambda self, f: self._set("fault", f))
     cancel_after = property(lambda self: self._settings.get("cancel_after", float("inf")),
                             lambda self, s: self._set("cancel_after", s))
 
     def stop(self):
-        self._stopping = True
-        proc, conn = self._proc, self._conn
-        self._proc = None
+        """Stop the process; returns at once (the child exits in milliseconds, or is terminated)."""
+        with self._lock:
+            self._stopping = True
+            proc, outbox = self._proc, self._outbox
+            self._proc = None
+        if outbox is not None:
+            outbox.put(("stop",))
+            outbox.put(None)
         if proc is None:
             return
-        try:
-            conn.send(("stop",))
-        except (OSError, ValueError):
-            pass
-        proc.join(timeout=1.0)
-        if proc.is_alive():                    # mid-solve: it holds nothing of the user's
-            proc.terminate()
-            proc.join(timeout=2.0)
-        conn.close()
+
+        def reap():
+            proc.join(timeout=1.0)
+            if proc.is_alive():                # mid-solve: it holds nothing of the user's
+                proc.terminate()
+                proc.join(timeout=2.0)
+        threading.Thread(target=reap, name="lqh-solver-stop", daemon=True).start()
 
 
 # ---------------------------------------------------------------------------

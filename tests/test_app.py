@@ -326,3 +326,18 @@ def test_app_bench_runs_both_solver_designs(tmp_path, sphere):
     for r in out["rows"]:
         assert np.isfinite(r["frame_ms"]["median"]) and r["frame_ms"]["median"] > 0
         assert (r["solve_ms"] is None) == (r["solves_applied"] == 0)
+
+
+def test_merge_runs_when_the_app_is_started_as_a_module(tmp_path):
+    """`python -m lqh.app` makes lqh.app the main module, which a spawned merge process cannot import
+    by that name (found in review: the merge crashed the app); the merge function lives elsewhere."""
+    script = tmp_path / "m.json"
+    script.write_text(json.dumps([{"merge": {"source": str(ROOT / "assets" / "merge_head.obj"),
+                                             "target": str(ROOT / "assets" / "merge_body.obj")}},
+                                  {"report": True}]))
+    p = subprocess.run([sys.executable, "-m", "lqh.app", "--headless", "--script", str(script)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT, env=app_env(tmp_path))
+    assert p.returncode == 0, p.stderr[-2000:]
+    reports = [e for e in (json.loads(line) for line in p.stdout.splitlines() if line.startswith("{"))
+               if e.get("event") == "report"]
+    assert reports and set(reports[0]["merge"]) == {"harmonic", "localized"}, p.stdout[-2000:]

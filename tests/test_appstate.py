@@ -280,3 +280,54 @@ def test_run_in_process_result_error_and_death(tmp_path):
     t, box = run_in_process(os._exit, 3, name="lqh-merge")
     t.join(120)
     assert not t.is_alive() and box == {"error": "the lqh-merge process stopped (exit status 3)"}
+
+
+def test_spawns_at_once_keep_the_main_module():
+    """Each spawn hides __main__ while its child starts; two at once must not leave it hidden."""
+    import sys
+    import threading
+    from lqh.appstate import run_in_process
+    main = sys.modules["__main__"]
+    for _ in range(4):
+        jobs = []
+        starters = [threading.Thread(target=lambda: jobs.append(run_in_process(lqh.icosphere, 0)))
+                    for _ in range(3)]
+        for t in starters:
+            t.start()
+        for t in starters:
+            t.join()
+        for t, box in jobs:
+            t.join(120)
+            assert "out" in box
+        assert sys.modules["__main__"] is main
+
+
+def test_a_solver_process_that_cannot_restart_answers_with_an_error(session, monkeypatch):
+    import os
+    import signal
+    import lqh.appstate as appstate
+    s = session
+    s.set_handles([0])
+    s.set_transform([0, 0, 0.2])
+    w = SolverProcess(s.mesh)
+    try:
+        w.submit(s.request())
+        assert w.replies.get(timeout=120).ok
+        pid = w.pid
+        os.kill(pid, signal.SIGKILL)
+        t0 = time.time()
+        while w.pid is not None and time.time() - t0 < 30:             # the reader has seen it die
+            time.sleep(0.01)
+
+        def no_spawn(*a, **k):
+            raise OSError("Resource temporarily unavailable")
+        monkeypatch.setattr(appstate, "_spawn", no_spawn)
+        b = w.submit(s.request())
+        r = w.replies.get(timeout=30)
+        assert r.request.id == b and "could not start the solver process" in r.error and w.idle
+        monkeypatch.undo()
+        c = w.submit(s.request())
+        r = w.replies.get(timeout=120)
+        assert r.request.id == c and r.ok
+    finally:
+        w.stop()
