@@ -47,7 +47,7 @@ def main(argv=None):
     import polyscope as ps
     import lqh
     from .app import App
-    from .appstate import SolverProcess, SolverWorker
+    from .appstate import SolverWorker
     from .mesh import Mesh
     from .shapes import blob
 
@@ -126,22 +126,26 @@ def main(argv=None):
         cbs = app.frame_times[cb0 + (2 if drag else 0): cb0 + (2 if drag else 0) + n]
         return ft, cbs, app._applied - applied0, solves
 
+    def reset():
+        """The handle back where it was before any drag, solved: each drag below starts the same."""
+        app.session.set_transform([0.0, 0.0, 0.0], record=False)
+        app.submit(canonical=True)
+        app.wait_solve()
+
     def use(worker_class):
         app.worker.stop()
         app.worker = worker_class(mesh)
         app._wanted = app._applied = 0                          # a new worker numbers from 1
-        app.submit(canonical=True)
-        app.wait_solve()
+        reset()
 
     idle_f, idle_cb, _, _ = frames(args.steps, drag=False)
     off_f, off_cb, _, _ = frames(args.steps, drag=True, solver=False)
-    app.wait_solve()
+    reset()
     on_f, on_cb, applied, on_s = frames(args.steps, drag=True)
     app.wait_solve()
     use(SolverWorker)
     th_f, th_cb, th_applied, th_s = frames(args.steps, drag=True)
     app.wait_solve()
-    use(SolverProcess)
     rows = [("idle (no input, no solver)", idle_f, idle_cb, 0, []), ("drag, solver off", off_f, off_cb, 0, []),
             ("drag, solver process", on_f, on_cb, applied, on_s),
             ("drag, solver thread (before)", th_f, th_cb, th_applied, th_s)]
@@ -153,6 +157,7 @@ def main(argv=None):
                             "frame_ratio_to_idle": float(np.median(f) / base), "solves_applied": n_applied,
                             "solve_ms": _stats(sv) if sv else None})
     if args.json:
+        app.worker.stop()
         print(json.dumps(out))
         return 0
     print(f"\n{out['mesh']} ({out['n_vertices']:,} vertices), handle region {out['handles']} vertices, "
@@ -168,7 +173,8 @@ def main(argv=None):
     if on and th:
         print(f"median solve, process / thread: {on['median'] / th['median']:.2f}")
     last = app.stats or {}
-    print(f"last solve: {last.get('status')} by {last.get('solver')}, support {last.get('support_size')}, "
+    print(f"last solve (the thread's, after its drag): {last.get('status')} by {last.get('solver')}, "
+          f"support {last.get('support_size')}, "
           f"{(last.get('solve_seconds') or 0) * 1e3:.0f} ms")
     app.worker.stop()
     return 0

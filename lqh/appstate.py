@@ -593,7 +593,7 @@ def _pack(reply, mesh):
 
     What crosses the pipe follows the support, not the mesh; :func:`_unpack`
     rebuilds the same arrays bit for bit (the other rows are the mesh's own
-    and zeros).
+    and zeros; only a -0.0 outside the moved rows comes back as 0.0).
     """
     if reply.V is None:
         return reply, None
