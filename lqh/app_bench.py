@@ -96,7 +96,7 @@ def main(argv=None):
         io = psim.GetIO()
         start = app.project(app.V_shown[v])
         cb0 = len(app.frame_times)
-        ft, applied0, solves = [], app._applied, []
+        ft, solves = [], []
         submit = app.submit
         if not solver:
             app.submit = lambda canonical=False: None             # requests dropped: no solve runs
@@ -124,7 +124,7 @@ def main(argv=None):
         finally:
             app.submit = submit
         cbs = app.frame_times[cb0 + (2 if drag else 0): cb0 + (2 if drag else 0) + n]
-        return ft, cbs, app._applied - applied0, solves
+        return ft, cbs, len(solves), solves          # solves shown: the replies the frames applied
 
     def reset():
         """The handle back where it was before any drag, solved: each drag below starts the same."""
