@@ -111,7 +111,7 @@ class App:
         self.paths = {"load": "", "export": "deformed.obj", "session": "session.json", "screenshot": "screenshot.png"}
         self.notice = ""                    # one-line message (errors from file actions, etc.)
         self.warning = ""                   # the last solve's failure, while an older result stays shown
-        self.loading = None                 # (thread, box) while a mesh loads in the background
+        self.loading = None                 # (job, box, path) while a mesh loads in a process of its own
         self._press = None
         self._drag = None
         self._wanted = 0                    # id of the newest request submitted

@@ -734,37 +734,60 @@ def _one_shot(conn, fn, args):
     os._exit(0)
 
 
-def run_in_process(fn, *args, name="lqh-job"):
-    """``fn(*args)`` in a process of its own; returns ``(thread, box)`` at once.
+class _Job:
+    """What :func:`run_in_process` returns first: ``is_alive()`` and ``join()``, like a thread's,
+    read the child's answer on the caller's thread (a thread of the viewer's process would get
+    the GIL only between frames, and give it back, a frame each, at every read of the pipe)."""
 
-    The thread ends when ``box`` has ``"out"`` (the result) or a one-line
-    ``"error"``, also when the process dies. The app runs mesh loads and
-    merges so: a thread of its own process gets the GIL only between
-    polyscope's frames (measured headlessly on the horse: a 1.6 s merge took
-    22 s while frames drew, a 0.09 s load 14.5 s). ``fn`` and ``args`` must
-    be picklable (a module-level function outside ``__main__``).
-    """
-    box = {}
+    def __init__(self, name, box):
+        self.name, self.box = name, box
+        self._conn = self._proc = None
 
-    def wait():
-        try:
-            conn, proc = _spawn(_one_shot, (fn, args), name)
-        except Exception as exc:
-            box["error"] = f"could not start the {name} process ({type(exc).__name__}: {exc})"
+    def _pump(self, wait):
+        conn, proc = self._conn, self._proc
+        if conn is None:
             return
         try:
+            if not conn.poll(wait):
+                return
             kind, value = conn.recv()
-            box[kind] = value
-        except Exception:
+            self.box[kind] = value
+        except Exception:                       # EOF: it died without an answer
             proc.join(timeout=2)
-            box["error"] = f"the {name} process stopped ({_exit_reason(proc.exitcode)})"
-        finally:
-            conn.close()
-            proc.join(timeout=5)
+            self.box["error"] = f"the {self.name} process stopped ({_exit_reason(proc.exitcode)})"
+        conn.close()
+        self._conn = None
+        threading.Thread(target=proc.join, args=(5,), daemon=True).start()      # (reaped, not waited for)
 
-    t = threading.Thread(target=wait, name=name, daemon=True)
-    t.start()
-    return t, box
+    def is_alive(self):
+        self._pump(0)
+        return self._conn is not None
+
+    def join(self, timeout=None):
+        end = None if timeout is None else time.monotonic() + timeout
+        while self._conn is not None and (end is None or time.monotonic() < end):
+            self._pump(0.05)
+
+
+def run_in_process(fn, *args, name="lqh-job"):
+    """``fn(*args)`` in a process of its own; returns ``(job, box)`` at once.
+
+    ``job`` has ``is_alive()`` and ``join(timeout)``; once it is not alive,
+    ``box`` has ``"out"`` (the result) or a one-line ``"error"``, also when
+    the process died. The app runs mesh loads and merges so: a thread of its
+    own process gets the GIL only between polyscope's frames (measured
+    headlessly on the horse with frames drawing: merging the built-in head
+    onto the body took 51-57 s on a thread, 2.6-3.2 s in a process). ``fn``
+    and ``args`` must be picklable (a module-level function outside
+    ``__main__``; small arguments: the spawn waits until the child has read them).
+    """
+    box = {}
+    job = _Job(name, box)
+    try:
+        job._conn, job._proc = _spawn(_one_shot, (fn, args), name)
+    except Exception as exc:
+        box["error"] = f"could not start the {name} process ({type(exc).__name__}: {exc})"
+    return job, box
 
 
 def merge_both(source, target):
