@@ -16,6 +16,7 @@ import queue
 import threading
 import time
 import types
+import weakref
 import zlib
 import struct
 import sys
@@ -653,6 +654,8 @@ def _serve(conn, mesh_file):
     try:
         with open(mesh_file, "rb") as fh:
             mesh = pickle.load(fh)
+    except FileNotFoundError:                          # stopped before it started: nothing to say
+        os._exit(0)
     except Exception as exc:
         print(f"lqh-app: error: the solver process could not read its mesh ({exc})", file=sys.stderr)
         os._exit(1)
@@ -820,6 +823,13 @@ def _exit_reason(code):
     return f"exit status {code}"
 
 
+def _unlink_quietly(path):
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
 class _Replies:
     """``SolverProcess.replies``: a queue whose ``get`` first reads what the process has sent."""
 
@@ -902,6 +912,7 @@ class SolverProcess:
             os.unlink(path)
             raise
         self._proc, self._conn, self._mesh_file = proc, conn, path
+        weakref.finalize(self, _unlink_quietly, path)  # (at exit too, if the process never read it)
         for key, value in self._settings.items():
             self._send(("set", key, value))
 
@@ -959,10 +970,7 @@ class SolverProcess:
             self._conn.close()
         self._proc = self._conn = None
         if self._mesh_file is not None:        # (the process deletes it once read; not if it died first)
-            try:
-                os.unlink(self._mesh_file)
-            except OSError:
-                pass
+            _unlink_quietly(self._mesh_file)
             self._mesh_file = None
 
     def submit(self, req):
@@ -1029,21 +1037,13 @@ class SolverProcess:
             if proc is None:
                 return
             self._send(("stop",))
-            mesh_file, self._mesh_file = self._mesh_file, None
-            if self._conn is not None:
-                self._conn.close()
-            self._proc = self._conn = None
+            self._close()                      # (the mesh file too: a process that has not read it just leaves)
 
         def reap():
             proc.join(timeout=1.0)
             if proc.is_alive():                # mid-solve: it holds nothing of the user's
                 proc.terminate()
                 proc.join(timeout=2.0)
-            if mesh_file is not None:
-                try:
-                    os.unlink(mesh_file)
-                except OSError:
-                    pass
         threading.Thread(target=reap, name="lqh-solver-stop", daemon=True).start()
 
 

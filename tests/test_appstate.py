@@ -331,3 +331,36 @@ def test_a_solver_process_that_cannot_restart_answers_with_an_error(session, mon
         assert r.request.id == c and r.ok
     finally:
         w.stop()
+
+
+def test_the_solver_process_leaves_no_mesh_file(session, tmp_path, monkeypatch):
+    """The mesh goes to the solver process in a temporary file: gone once read, and gone when the
+    process is stopped before it could read it (the app quitting at once)."""
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    s = session
+    w = SolverProcess(s.mesh)
+    w.stop()
+    s.set_handles([0])
+    s.set_transform([0, 0, 0.1])
+    w = SolverProcess(s.mesh)
+    try:
+        w.submit(s.request())
+        assert w.replies.get(timeout=120).ok
+        assert not list(tmp_path.glob("lqh-mesh-*"))          # read, and deleted by the process
+    finally:
+        w.stop()
+    assert not list(tmp_path.glob("lqh-mesh-*"))
+    # and when the caller exits right after stop() (the app quitting at once)
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    code = ("import lqh; from lqh.appstate import SolverProcess; "
+            f"SolverProcess(lqh.read_mesh({str(s.mesh.path)!r})).stop()")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=root,
+                       env={**os.environ, "TMPDIR": str(tmp_path), "PYTHONPATH": str(root)})
+    assert p.returncode == 0 and not p.stderr, p.stderr[-2000:]
+    time.sleep(1.0)                                              # (a child that outlived it, if any)
+    assert not list(tmp_path.glob("lqh-mesh-*"))
