@@ -107,6 +107,14 @@ def kkt(Q, w, lam, u, free):
     return worst
 
 
+def kkt_rounding_floor(Q, w, lam, u, free):
+    """What rounding alone can put into the relative KKT residual of ``u``: computing g = 2 Q u in
+    double precision errs by up to 2 eps (|Q| |u|)_i at vertex i, measured against lam w_i. Where
+    this reaches tol, not even the exact optimum rounded to doubles is sure to certify."""
+    floor = 2.0 * np.finfo(float).eps * (abs(Q) @ np.abs(u)) / (lam * w)
+    return float(floor[free].max(initial=0.0))
+
+
 def solve_or_lqh_error(field, *args, **kw):
     """The solve, or None when it raised one of lqh's own errors (anything else fails the test)."""
     try:
@@ -235,7 +243,15 @@ def test_warm_sequences_on_either_path_are_certified(case, moves, exact):
         res = solve_or_lqh_error(field, H, vals, lam, solver="local")
         assert res is not None
         check_certified(res, field.E, V, F, H, vals, lam)
-        assert res.ok, res.message
+        if not res.ok:
+            # allowed only where double precision cannot promise tol (a random Delaunay mesh with
+            # near-degenerate triangles, lam tiny: seed 3855, 52 vertices, floor 6.4e-6 at tol 1e-6,
+            # where Clarabel gets 4.3e-6 and OSQP 2.5e3); then it must say so
+            floor = kkt_rounding_floor(field.E.Q, field.E.w, lam, res.u, free_set(V, F, H))
+            assert floor >= res.tol, f"{res.message} (rounding floor {floor:.1e})"
+            assert res.status == "inaccurate" and res.kkt_residual > res.tol
+            note(f"uncertified at the rounding floor {floor:.1e}: {res.message}")
+            return
         if backend.exact_done:
             assert backend.exact_final_iterations == 1 and backend.trace[-1][1:] == (0, 0, False)
 
