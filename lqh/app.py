@@ -68,6 +68,9 @@ ACTIONS = {
 #: a process of its own: see :func:`_solver_worker`).
 YIELD_SECONDS = 0.01
 
+_LAM_RANGE = {"consistent": (1.0, 1e9), "paper": (1e-4, 1e4)}
+_PANEL_W = 360
+
 
 def _solver_worker(mesh):
     """The solver process; a thread in this process only where a process cannot be started."""
@@ -77,9 +80,6 @@ def _solver_worker(mesh):
         print(f"lqh-app: warning: no solver process ({exc}); solving on a thread, which is slower",
               file=sys.stderr)
         return SolverWorker(mesh)
-
-_LAM_RANGE = {"consistent": (1.0, 1e9), "paper": (1e-4, 1e4)}
-_PANEL_W = 360
 
 
 def _pick_vertex(ps, mesh_name, xy, clouds=None):

@@ -302,17 +302,27 @@ def test_spawns_at_once_keep_the_main_module():
         assert sys.modules["__main__"] is main
 
 
+def _process_after_one_solve(s, z):
+    """A SolverProcess for session ``s`` with handle 0 moved by ``z`` that has answered one request."""
+    s.set_handles([0])
+    s.set_transform([0, 0, z])
+    w = SolverProcess(s.mesh)
+    try:
+        w.submit(s.request())
+        assert w.replies.get(timeout=120).ok
+    except BaseException:
+        w.stop()
+        raise
+    return w
+
+
 def test_a_solver_process_that_cannot_restart_answers_with_an_error(session, monkeypatch):
     import os
     import signal
     import lqh.appstate as appstate
     s = session
-    s.set_handles([0])
-    s.set_transform([0, 0, 0.2])
-    w = SolverProcess(s.mesh)
+    w = _process_after_one_solve(s, 0.2)
     try:
-        w.submit(s.request())
-        assert w.replies.get(timeout=120).ok
         pid = w.pid
         os.kill(pid, signal.SIGKILL)
         t0 = time.time()
@@ -341,12 +351,8 @@ def test_the_solver_process_leaves_no_mesh_file(session, tmp_path, monkeypatch):
     s = session
     w = SolverProcess(s.mesh)
     w.stop()
-    s.set_handles([0])
-    s.set_transform([0, 0, 0.1])
-    w = SolverProcess(s.mesh)
+    w = _process_after_one_solve(s, 0.1)
     try:
-        w.submit(s.request())
-        assert w.replies.get(timeout=120).ok
         assert not list(tmp_path.glob("lqh-mesh-*"))          # read, and deleted by the process
     finally:
         w.stop()
