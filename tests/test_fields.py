@@ -350,6 +350,92 @@ def test_the_exact_path_lands_on_the_optimum_on_a_horse_leg():
     assert len(res.support) > 2000 and min(events) >= 20, (len(res.support), events)
 
 
+def _exact_path_field(**kw):
+    from lqh.solvers.local import lam_for_radius
+    V, F = lqh.icosphere(4)
+    field = lqh.LocalizedField(V, F, solver="local", **kw)
+    backend = field.backend("local")
+    backend.exact_batch = 10 ** 9                # exact from the first continuation step
+    return field, backend, lam_for_radius(field.E, 0, 1.0, 0.45)
+
+
+def test_an_exact_path_end_is_certified_without_a_solve_and_agrees_with_a_solved_one(monkeypatch):
+    """The path's own end values are the result when they pass the whole-mesh certificate: no
+    support solve is made for it, and the field is the one a fresh bordered solve gives (to
+    the solver's accuracy) and the one Clarabel gives."""
+    from lqh.solvers import local
+    steps = [(1.0, 1.0), (1.03, 1.0), (1.06, 1.0), (1.06, 1.08), (1.09, 1.05)]
+    fields = {}
+    for as_is in (True, False):
+        field, backend, lam = _exact_path_field()
+        backend.certify_path_end = as_is
+        out = []
+        for p, f in steps:
+            solves = []
+            real = local.LocalBackend._solve_S
+            monkeypatch.setattr(local.LocalBackend, "_solve_S", lambda self, *a: solves.append(1) or real(self, *a))
+            ends = []
+            real_certify = local.LocalBackend._certify_as_is
+            monkeypatch.setattr(local.LocalBackend, "_certify_as_is",
+                                lambda self, *a: ends.append(real_certify(self, *a)) or ends[-1])
+            res = field.solve([0], [p], lam * f)
+            monkeypatch.setattr(local.LocalBackend, "_solve_S", real)
+            monkeypatch.setattr(local.LocalBackend, "_certify_as_is", real_certify)
+            assert res.status == "solved", res.message
+            if out:
+                assert backend.exact_done, backend.trace
+                if as_is:
+                    # certified as it stands; the only solves were the path's own (none after)
+                    assert ends and ends[-1] is not None and res.kkt_residual <= 0.05 * 1e-6
+                else:
+                    assert not ends and solves
+            out.append(res.u)
+        fields[as_is] = out
+        assert_matches_reference(field.problem([0], [steps[-1][0]], lam * steps[-1][1]), out[-1])
+    for a, b in zip(fields[True], fields[False]):
+        np.testing.assert_array_equal(a != 0, b != 0)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9 * np.abs(b).max())
+
+
+def test_an_exact_path_end_that_fails_its_certificate_is_solved_as_before(monkeypatch):
+    """End values off by 1e-4 of the largest do not pass: the end is solved (and certified)
+    the usual way, with the same result as without the path-end certificate."""
+    from lqh.solvers import homotopy
+    field, backend, lam = _exact_path_field()
+    field.solve([0], [1.0], lam)
+    real = homotopy.ExactPath.end_values
+
+    def off(self):
+        x = real(self)
+        return x + 1e-4 * np.abs(x).max()
+    monkeypatch.setattr(homotopy.ExactPath, "end_values", off)
+    res = field.solve([0], [1.04], lam)
+    assert res.status == "solved" and backend.exact_done, (res.message, backend.trace)
+    assert backend.exact_final_iterations >= 1 and res.kkt_residual <= 1e-6
+    assert_matches_reference(field.problem([0], [1.04], lam), res.u)
+
+
+def test_a_border_grown_past_its_limit_is_refactored_at_the_path_end():
+    """With no solve at the end of a path, the base is refactored there once the border passes
+    max_border (what a solve would have done): the next path starts from a fresh base."""
+    field, backend, lam = _exact_path_field()
+    backend.max_border = 4
+    field.solve([0], [1.0], lam)
+    fresh = 0
+    for k in range(1, 6):
+        before = backend._base
+        res = field.solve([0], [1.0 + 0.03 * k], lam)
+        assert res.status == "solved" and backend.exact_done, (res.message, backend.trace)
+        base, S = backend._base, np.setdiff1d(res.support, [0])
+        border = len(np.setxor1d(base.B, S))
+        if base is not before:                   # refactored at the end point
+            assert np.array_equal(base.B, S) and base.ncol == 0
+            fresh += 1
+        else:
+            assert border <= backend.max_border, border
+    assert fresh >= 2
+
+
 def test_the_exact_path_through_window_regrowth_and_a_full_column_cache(monkeypatch):
     """A window of one ring of Q (every entering vertex is at its edge, so the window grows on the
     way) and a column cache of 24 (the path passes it; the base is refactored after): the

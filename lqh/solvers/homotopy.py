@@ -376,8 +376,16 @@ class ExactPath:
             return None
         return t, int(i), float(sg)
 
+    def end_values(self):
+        """The support's values at the path's end (t = 1), in the order of ``run``'s support."""
+        return self._values(1.0)[2]
+
     def state_now(self):
         """The optimum at the current t: (support, signs, values), sorted by vertex."""
+        return self._values(self.t)
+
+    def _values(self, t):
+        """(support, signs, values at t) on the current support and signs, sorted by vertex."""
         win = self.win
         k = self.nj
         Y = self._y()
@@ -391,7 +399,7 @@ class ExactPath:
         XA = np.zeros((len(win.W), 2))
         XA[self.arow[:k][isA]] = Y[isA]
         X[~inb] = XA[rows[~inb]]
-        return win.W[rows], self.sW[rows], X[:, 0] + self.t * X[:, 1]
+        return win.W[rows], self.sW[rows], X[:, 0] + t * X[:, 1]
 
     def run(self):
         """Follow the path to t = 1. Returns the support and signs there (sorted)."""

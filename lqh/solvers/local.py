@@ -289,6 +289,10 @@ class LocalBackend:
         # at 14-120 in 1-6 steps, where batches are the cheaper way).
         self.exact_batch = 8
         self.exact_probe = 8
+        #: an exact path's end is certified with the values the path carries when they pass
+        #: KKT <= end_margin * tol (no solve); False: always a fresh bordered solve
+        self.certify_path_end = True
+        self.end_margin = 0.05
         self._exact_streak = 0
         self._ep = None               # the last exact path, when the next may go on from its end
         self.exact_events = 0         # events the last warm solve followed exactly
@@ -498,7 +502,15 @@ class LocalBackend:
                 self._exact_streak += 1
                 if self._exact_streak % self.exact_probe == 0:
                     self._batch = 2 * self.exact_batch + 1
-                r = self._run(prob, S, s, p1, lam1, nzC, self.max_iter, safe_ok=True, certify=True)
+                r = self._certify_as_is(prob, S, s, ep.end_values(), nzC) if self.certify_path_end else None
+                if r is not None and ep.nj > self.max_border:
+                    # no solve went through the base, so nothing refactored it: the border has
+                    # grown past what a solve would allow, and the next path's every event pays
+                    # for its width; a fresh base at the end point (as the solve would have made)
+                    self._base = _Base(self._Q, S, self._pm, many_solves=self.warm_cholesky)
+                    r.nfact += 1
+                if r is None:
+                    r = self._run(prob, S, s, p1, lam1, nzC, self.max_iter, safe_ok=True, certify=True)
                 self.exact_final_iterations = r.it
                 if r.status == "solved" and r.it == 1:
                     self._ep = ep                    # it landed: the next path can start from it
@@ -591,16 +603,8 @@ class LocalBackend:
             it += 1
             Sl, inside = (None, False) if win is None or self._win is not win else K.locate(win.W, win.core, S)
             if not inside:
-                win = self._window(S, nzC)
+                win, uC, qc, lw, absC, Sl = self._window_terms(S, nzC, C, p, lam)
                 m = len(win.W)
-                cpos = _positions(win.W, C)
-                inw = cpos >= 0
-                uC = np.zeros(m)
-                uC[cpos[inw]] = p[inw]
-                qc = win.Q @ uC                   # Q_WC p
-                lw = lam * win.w
-                absC = float(np.dot(win.w[cpos[inw]], np.abs(p[inw])))
-                Sl = K.locate(win.W, win.core, S)[0]
             x = np.zeros(0)
             bordered = False
             if len(S):
@@ -714,6 +718,49 @@ class LocalBackend:
         res.S, res.s, res.x = S, s, x
         res.it, res.nfact, res.kkt, res.energy = it, nfact, kkt, energy
         return res
+
+    def _window_terms(self, S, nzC, C, p, lam):
+        """The window of ``S`` and what a (p, lam) iterate on it needs: (window, u on the constraints,
+        ``Q_WC p``, ``lam w``, the constraints' l1 term, S's window positions)."""
+        win = self._window(S, nzC)
+        cpos = _positions(win.W, C)
+        inw = cpos >= 0
+        uC = np.zeros(len(win.W))
+        uC[cpos[inw]] = p[inw]
+        absC = float(np.dot(win.w[cpos[inw]], np.abs(p[inw])))
+        return win, uC, win.Q @ uC, lam * win.w, absC, K.locate(win.W, win.core, S)[0]
+
+    def _certify_as_is(self, prob, S, s, x, nzC):
+        """The certificate of ``x`` on ``(S, s)`` at the problem's (p, lam), without a solve.
+
+        The end of an exact path (:mod:`lqh.solvers.homotopy`) carries its
+        optimum's values, kept by updates rather than a fresh solve. When
+        they meet the whole-mesh KKT conditions to ``end_margin * tol`` with
+        nothing to enter or flip, that is the solved result; otherwise None,
+        and the caller solves as usual. (On the horse's leg, a 2% drag of a
+        2.3k support, the path's end has KKT 3.5e-9 to 1.3e-8 where a fresh
+        bordered solve and its refinement reach 1e-9 to 4.4e-9.)
+        """
+        if not len(S):
+            return None
+        tol = prob.tol
+        win, uC, _, lw, absC, Sl = self._window_terms(S, nzC, prob.C, prob.p, prob.lam)
+        if not win.contains(S):
+            return None
+        uW, y, _, l1, viol, wrong, entering = K.evaluate(
+            win.Q.indptr, win.Q.indices, win.Q.data, uC, Sl, x, s, lw, win.w, win.free, min(tol, 1e-6) * 1e-3)
+        if wrong.any() or entering.size:
+            return None
+        stat = np.abs(2.0 * y[Sl] + lw[Sl] * s) / lw[Sl]
+        kkt = float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
+        if not kkt <= self.end_margin * tol:
+            return None
+        r = _RunResult(S, s)
+        r.x, r.converged, r.status, r.msg, r.it = x, True, "solved", "", 1
+        r.kkt = kkt
+        r.energy = float(np.dot(uW, y)) + prob.lam * (l1 + absC)
+        self.trace.append((len(S), 0, 0, False))
+        return r
 
     def _consistent_start(self, S, s, x):
         """Drop the wrong-signed entries: a sign-consistent point for feature-sign search."""
