@@ -6,7 +6,10 @@ linear in ``t``: on a fixed support and signs, ``x_S(t) = a + t b`` and
 reaching zero (the vertex leaves) or an off-support ``|g_i|`` reaching
 ``lam(t) w_i`` (it enters with sign ``-sign(g_i)``). Applying each event at
 its own time keeps the iterate exactly optimal all the way, so the end point
-needs one solve to certify. A 2% drag of a ~2k-vertex biharmonic support
+needs no solve: the values the path carries there (:meth:`ExactPath.end_values`)
+are certified against the whole-mesh KKT conditions as they stand
+(``LocalBackend._certify_as_is``), and solved afresh only when they fall short
+of ``end_margin * tol``. A 2% drag of a ~2k-vertex biharmonic support
 crosses ~70-120 events, mostly on the rim, where the optimum oscillates in
 sign with tiny values.
 
@@ -33,7 +36,7 @@ several at one time) are caught up at the current time rather than lost
 to rounding. A vertex entering at the window's edge grows the window.
 Anything missed shows at the end: the certification sees it and PDAS
 corrects from there (tests check that nothing is: the end point is
-certified in one iteration with nothing to change).
+certified as it stands, with nothing to change).
 
 Per event, the search is one kernel (``path_next``) after two small dense
 products, and the whole state update is another (``exact_update``, in
