@@ -131,3 +131,26 @@ def test_the_group_solvers_preconditioner_is_a_cholesky_factor_and_changes_nothi
     assert out[True][0] == "CholeskyFactor" and out[False][0] == "SuperLU"
     for a, b in zip(out[True][1], out[False][1]):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+
+
+def test_a_cholesky_base_serves_more_new_border_columns_than_a_superlu_one():
+    """A set 100 vertices past the base: a Cholesky base (a warm solve's) borders it, since its
+    columns cost a third as much; a SuperLU base refuses (a refactor is cheaper). The bordered
+    solution is the direct solve's."""
+    import scipy.sparse.linalg as sla
+    from lqh.solvers import local
+    V, F = lqh.icosphere(4)
+    Q = lqh.LocalizedField(V, F).E.Q
+    pm = local.posmap(Q.shape[0])
+    B = local._dilate(Q, np.array([0]), 6, pm)
+    ring = np.setdiff1d(local._dilate(Q, B, 1, pm), B)
+    S = np.union1d(B, ring[:100])
+    assert len(S) == len(B) + 100
+    rhs = np.cos(np.arange(len(S)))
+    direct = sla.spsolve(Q[S][:, S].tocsc(), rhs)
+    chol = local._Base(Q, B, pm, many_solves=True)
+    assert isinstance(chol.lu, CholeskyFactor)
+    x = chol.solve(Q, S, rhs, max_border=200)
+    assert x is not None and chol.last_bordered
+    np.testing.assert_allclose(x, direct, rtol=0, atol=1e-9 * np.abs(direct).max())
+    assert local._Base(Q, B, pm, many_solves=False).solve(Q, S, rhs, max_border=200) is None

@@ -78,7 +78,7 @@ from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs
 
 from ._kernels_np import _gather, _positions   # the index-set helpers both kernel versions share
 from .kernels import K
-from .base import Outcome, factor_spd
+from .base import CholeskyFactor, Outcome, factor_spd
 from .homotopy import ExactPath, _Abort
 
 # Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh.
@@ -929,6 +929,12 @@ class _Base:
     #: for supports of 60 to 5,000 vertices (measured on icosphere patches: 0.19 ms
     #: against 1.8 us at 61 vertices, 33 ms against 0.37 ms at 4,921).
     max_new_columns = 64
+    #: ... for a Cholesky base (a warm solve's), whose columns cost a third as much and whose
+    #: build costs 1.5-3x more (base.CholeskyFactor: 0.054-0.07 ms a column in blocks of 8
+    #: against 11-26 ms a factorisation). At 64, a continuation step that changed 65 vertices of a
+    #: 1k support refactored: on the 640k icosphere a 5% move refactored at each of its three
+    #: steps, 37-50 ms against 6-8.
+    max_new_columns_cholesky = 192
     #: memory the kept columns Z may take at most (nb x max_columns doubles)
     max_z_bytes = 160 * 2 ** 20
 
@@ -1072,7 +1078,8 @@ class _Base:
         if k > max_border or self.ncol + k > self.max_columns:
             return None
         colA, colD = self._column_of(A), self._column_of(D)
-        if np.count_nonzero(colA < 0) + np.count_nonzero(colD < 0) > self.max_new_columns:
+        limit = self.max_new_columns_cholesky if isinstance(self.lu, CholeskyFactor) else self.max_new_columns
+        if np.count_nonzero(colA < 0) + np.count_nonzero(colD < 0) > limit:
             return None
         self.last_bordered = True
         J = np.concatenate([self._columns(Q, A, True, colA), self._columns(Q, D, False, colD)])
