@@ -436,6 +436,48 @@ def test_a_border_grown_past_its_limit_is_refactored_at_the_path_end():
     assert fresh >= 2
 
 
+def test_batch_probes_that_fail_back_off_on_a_horse_leg():
+    """On the horse's leg batches never hold, so each probe of them (every exact_probe-th exact
+    solve) falls back to the exact path: the interval to the next probe doubles, up to
+    max_probe. Every solve is still certified."""
+    from conftest import shared_mesh
+    mesh = lqh.read_mesh(shared_mesh("horse.ply"))
+    field = lqh.LocalizedField(mesh.V, mesh.F, discretization="consistent")
+    backend = field.backend("local")
+    h = int(np.argmax(np.linalg.norm(mesh.V - mesh.V.mean(axis=0), axis=1)))     # a hoof
+    p, lam = 0.0426, 1805.0
+    field.solve([h], [p], lam)
+    free = np.setdiff1d(np.arange(len(mesh.V)), [h])
+    probes, intervals = [], []
+    for k in range(1, 41):
+        probing = backend._probing
+        res = field.solve([h], [p * 1.02 ** k], lam)
+        assert res.status == "solved", res.message
+        assert kkt_residual(field.E.Q, field.E.w, lam, res.u, free) <= 1e-6
+        if probing:
+            probes.append(k)
+            assert backend.exact_done and not backend._probing      # the probe fell back to exact
+        intervals.append(backend._probe_every)
+    gaps = np.diff(probes)
+    assert len(probes) >= 2 and np.all(gaps[1:] > gaps[:-1]), probes     # each gap longer than the last
+    assert max(intervals) > backend.exact_probe
+
+
+def test_a_batch_probe_that_holds_resets_the_probe_interval():
+    """Where batches hold (a round icosphere patch), a probe that runs in batches to the end
+    brings the interval back to exact_probe."""
+    V, F = lqh.icosphere(4)
+    field = lqh.LocalizedField(V, F, solver="local")
+    backend = field.backend("local")
+    lam = lam_for_radius(field.E, 0, 1.0, 0.45)
+    field.solve([0], [1.0], lam)
+    backend._probing, backend._probe_every, backend._batch = True, 32, 2 * backend.exact_batch + 1
+    res = field.solve([0], [1.03], lam)
+    assert res.status == "solved" and not backend.exact_done, backend.trace
+    assert not backend._probing and backend._probe_every == backend.exact_probe
+    assert_matches_reference(field.problem([0], [1.03], lam), res.u)
+
+
 def test_the_exact_path_through_window_regrowth_and_a_full_column_cache(monkeypatch):
     """A window of one ring of Q (every entering vertex is at its edge, so the window grows on the
     way) and a column cache of 24 (the path passes it; the base is refactored after): the

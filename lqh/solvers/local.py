@@ -289,6 +289,12 @@ class LocalBackend:
         # at 14-120 in 1-6 steps, where batches are the cheaper way).
         self.exact_batch = 8
         self.exact_probe = 8
+        # A probe whose batches fell back to the exact path doubles the interval to the next one
+        # (up to max_probe); one that ran in batches resets it. On the horse's leg every probe
+        # fails and costs ~2x an exact step.
+        self.max_probe = 64
+        self._probe_every = self.exact_probe
+        self._probing = False
         #: an exact path's end is certified with the values the path carries when they pass
         #: KKT <= end_margin * tol (no solve); False: always a fresh bordered solve
         self.certify_path_end = True
@@ -477,6 +483,9 @@ class LocalBackend:
                 # the events are tightly coupled here (batches settle only a few at a time):
                 # follow the rest of the path exactly, one event at a time
                 exact_tried = True
+                if self._probing:                    # the probe's batches did not hold: back off
+                    self._probing = False
+                    self._probe_every = min(2 * self._probe_every, self.max_probe)
                 start = (S, s, x, p0 + t * dp, lam0 + t * dlam)
                 ep, self._ep = self._ep, None
                 try:
@@ -497,10 +506,12 @@ class LocalBackend:
                 self.exact_events += ep.events
                 self.exact_done = True
                 self.path_steps += 1
-                # the next solves start exact (their batches stay small); every exact_probe-th
-                # tries batches again, in case the region has moved to where events are independent
+                # the next solves start exact (their batches stay small); now and then one tries
+                # batches again, in case the region has moved to where events are independent
                 self._exact_streak += 1
-                if self._exact_streak % self.exact_probe == 0:
+                if self._exact_streak >= self._probe_every:
+                    self._exact_streak = 0
+                    self._probing = True
                     self._batch = 2 * self.exact_batch + 1
                 r = self._certify_as_is(prob, S, s, ep.end_values(), nzC) if self.certify_path_end else None
                 if r is not None and ep.nj > self.max_border:
@@ -547,6 +558,8 @@ class LocalBackend:
                 if taken <= 1:
                     break                        # even single events do not settle: give up the path
                 self._batch = taken // 2
+        if self._probing and r is not None and r.converged and tt == 1.0:
+            self._probing, self._probe_every = False, self.exact_probe   # the batches held
         if r is None or not (r.converged and tt == 1.0):
             # the path stalled or is too long: the full method from the last optimum reached
             r = self._run(prob, S, s, p1, lam1, nzC, self.max_iter, safe_ok=True, certify=True)
