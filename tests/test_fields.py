@@ -385,8 +385,9 @@ def test_an_exact_path_end_is_certified_without_a_solve_and_agrees_with_a_solved
             if out:
                 assert backend.exact_done, backend.trace
                 if as_is:
-                    # certified as it stands; the only solves were the path's own (none after)
+                    # certified as it stands: no support solve at all (the path needs none)
                     assert ends and ends[-1] is not None and res.kkt_residual <= 0.05 * 1e-6
+                    assert not solves
                 else:
                     assert not ends and solves
             out.append(res.u)
@@ -409,9 +410,14 @@ def test_an_exact_path_end_that_fails_its_certificate_is_solved_as_before(monkey
         x = real(self)
         return x + 1e-4 * np.abs(x).max()
     monkeypatch.setattr(homotopy.ExactPath, "end_values", off)
+    from lqh.solvers import local
+    ends = []
+    real_certify = local.LocalBackend._certify_as_is
+    monkeypatch.setattr(local.LocalBackend, "_certify_as_is",
+                        lambda self, *a: ends.append(real_certify(self, *a)) or ends[-1])
     res = field.solve([0], [1.04], lam)
     assert res.status == "solved" and backend.exact_done, (res.message, backend.trace)
-    assert backend.exact_final_iterations >= 1 and res.kkt_residual <= 1e-6
+    assert ends == [None] and res.kkt_residual <= 1e-6           # refused, then solved
     assert_matches_reference(field.problem([0], [1.04], lam), res.u)
 
 
@@ -449,7 +455,7 @@ def test_batch_probes_that_fail_back_off_on_a_horse_leg():
     field.solve([h], [p], lam)
     free = np.setdiff1d(np.arange(len(mesh.V)), [h])
     probes, intervals = [], []
-    for k in range(1, 41):
+    for k in range(1, 61):
         probing = backend._probing
         res = field.solve([h], [p * 1.02 ** k], lam)
         assert res.status == "solved", res.message
@@ -459,7 +465,7 @@ def test_batch_probes_that_fail_back_off_on_a_horse_leg():
             assert backend.exact_done and not backend._probing      # the probe fell back to exact
         intervals.append(backend._probe_every)
     gaps = np.diff(probes)
-    assert len(probes) >= 2 and np.all(gaps[1:] > gaps[:-1]), probes     # each gap longer than the last
+    assert len(gaps) >= 2 and np.all(gaps[1:] > gaps[:-1]), probes     # each gap longer than the last
     assert max(intervals) > backend.exact_probe
 
 
@@ -580,3 +586,37 @@ def test_a_singular_border_in_the_exact_path_hands_over_to_the_batched_path(monk
         assert len(calls) > fail_at and not backend.exact_done
         assert res.status == "solved", res.message
         assert_matches_reference(field.problem([0], [1.1], lam), res.u)
+
+
+def test_a_new_constraint_set_or_a_cold_solve_starts_the_probe_afresh():
+    """The probe interval a long drag backed off to (and its batch size) belong to that region:
+    new handles, or a cold solve, start from exact_probe again."""
+    V, F = lqh.icosphere(4)
+    field = lqh.LocalizedField(V, F, solver="local")
+    backend = field.backend("local")
+    lam = lam_for_radius(field.E, 0, 1.0, 0.45)
+    field.solve([0], [1.0], lam)
+    backend._probe_every, backend._exact_streak, backend._probing, backend._batch = 64, 5, True, 4
+    field.solve([7], [1.0], lam)                                 # new handles
+    assert (backend._probe_every, backend._exact_streak, backend._probing) == (backend.exact_probe, 0, False)
+    assert backend._batch > backend.exact_batch
+    backend._probe_every, backend._exact_streak, backend._probing = 64, 5, True
+    field.solve([7], [1.0], 3 * lam)                             # a jump past warm_limit: cold
+    assert backend.path_steps == 0
+    assert (backend._probe_every, backend._exact_streak, backend._probing) == (backend.exact_probe, 0, False)
+
+
+def test_a_path_end_refactors_when_the_column_cache_is_full(monkeypatch):
+    """The column cache bounds the kept columns' memory: a certified path end whose border
+    would not fit in it any more refactors, as a solve would have (found in review: only the
+    border's width was checked, and the cache grew past max_columns)."""
+    from lqh.solvers import local
+    monkeypatch.setattr(local._Base, "max_columns", 40)
+    field, backend, lam = _exact_path_field()
+    field.solve([0], [1.0], lam)
+    for k in range(1, 9):
+        res = field.solve([0], [1.0 + 0.04 * k], lam)
+        assert res.status == "solved" and backend.exact_done, (res.message, backend.trace)
+        assert backend._base.ncol <= 40, backend._base.ncol      # at each certified end
+        assert backend._ep is None or backend._ep.base is backend._base
+    assert_matches_reference(field.problem([0], [1.32], lam), res.u)

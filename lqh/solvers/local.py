@@ -293,8 +293,7 @@ class LocalBackend:
         # (up to max_probe); one that ran in batches resets it. On the horse's leg every probe
         # fails and costs ~2x an exact step.
         self.max_probe = 64
-        self._probe_every = self.exact_probe
-        self._probing = False
+        self._reset_probe()
         #: an exact path's end is certified with the values the path carries when they pass
         #: KKT <= end_margin * tol (no solve); False: always a fresh bordered solve
         self.certify_path_end = True
@@ -330,6 +329,12 @@ class LocalBackend:
             self._win = None
             self._warm = None
             self._ep = None
+            self._batch = 32          # a new region: its events' coupling is not known yet
+
+    def _reset_probe(self):
+        """The probe of batches back to its first interval, at every cold solve (new handles or
+        fixed vertices always solve cold): a drag elsewhere says nothing about the events here."""
+        self._probe_every, self._exact_streak, self._probing = self.exact_probe, 0, False
 
     def _window(self, S, nzC):
         """The current window if it still holds ``S`` and the non-zero constraints, else a new one."""
@@ -419,6 +424,7 @@ class LocalBackend:
                 warm = None
         if warm is None:
             self._ep = None
+            self._reset_probe()
             S, s = self._guess(prob)
             r = self._run(prob, S, s, p, lam, nzC, self.max_iter, safe_ok=True, certify=True)
         else:
@@ -514,16 +520,19 @@ class LocalBackend:
                     self._probing = True
                     self._batch = 2 * self.exact_batch + 1
                 r = self._certify_as_is(prob, S, s, ep.end_values(), nzC) if self.certify_path_end else None
-                if r is not None and ep.nj > self.max_border:
+                refactored = False
+                if r is not None and not self._base.serves(ep.nj, self.max_border):
                     # no solve went through the base, so nothing refactored it: the border has
-                    # grown past what a solve would allow, and the next path's every event pays
-                    # for its width; a fresh base at the end point (as the solve would have made)
+                    # grown past what a solve would allow (its width, which the next path's every
+                    # event pays for, or the column cache's room); a fresh base at the end point,
+                    # as the solve would have made
                     self._base = _Base(self._Q, S, self._pm, many_solves=self.warm_cholesky)
                     r.nfact += 1
+                    refactored = True
                 if r is None:
                     r = self._run(prob, S, s, p1, lam1, nzC, self.max_iter, safe_ok=True, certify=True)
                 self.exact_final_iterations = r.it
-                if r.status == "solved" and r.it == 1:
+                if r.status == "solved" and r.it == 1 and not refactored:
                     self._ep = ep                    # it landed: the next path can start from it
                 r.it, r.nfact = it + r.it, nfact + r.nfact
                 return r
@@ -1080,6 +1089,11 @@ class _Base:
             top += self.M[np.ix_(J, cols)] @ (rB[diff] - rB0[diff])
         return True
 
+    def serves(self, k, max_border):
+        """True when a border of ``k`` columns is within bounds: at most ``max_border``, and room
+        for them in the column cache (whose size bounds the kept columns' memory)."""
+        return k <= max_border and self.ncol + k <= self.max_columns
+
     def solve(self, Q, S, rhs, max_border):
         """``Q_SS x = rhs`` for sorted S, or None when S is too far from B."""
         nb = self.nb
@@ -1088,7 +1102,7 @@ class _Base:
             return self.lu.solve(rhs)
         pos, A, D = K.split_sets(self.B, S)
         k = len(A) + len(D)
-        if k > max_border or self.ncol + k > self.max_columns:
+        if not self.serves(k, max_border):
             return None
         colA, colD = self._column_of(A), self._column_of(D)
         limit = self.max_new_columns_cholesky if isinstance(self.lu, CholeskyFactor) else self.max_new_columns
