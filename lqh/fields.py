@@ -39,7 +39,10 @@ from .solvers.base import Problem, splu_spd
 FALLBACK_TIME_LIMIT = 60.0
 
 #: A backend's own KKT residual above ``CONFIRM_BELOW * tol`` is re-measured on the whole mesh.
-CONFIRM_BELOW = 0.01
+#: The largest disagreement seen between a backend's measure and the whole mesh's is a third
+#: (9.1e-10 against 1.21e-9, summed in another order): a margin of 4. (It was 0.01, which made
+#: the whole-mesh product run on most exact-path drag steps, whose ends certify at 5e-9 to 5e-8.)
+CONFIRM_BELOW = 0.25
 
 __all__ = ["FieldResult", "LocalizedField", "GlobalField", "harmonic_field", "biharmonic_field"]
 
@@ -308,8 +311,11 @@ class LocalizedField:
         and only for such borderline solves.
         """
         kkt = getattr(out, "kkt", None)
+        if out.kkt_whole_mesh:
+            return kkt                              # measured here already (solve, then _result)
         if kkt is None or not kkt <= CONFIRM_BELOW * prob.tol:
             out.kkt = kkt_residual(prob.Q, prob.w, prob.lam, out.u, prob.free)
+            out.kkt_whole_mesh = True
         return out.kkt
 
     def _result(self, prob, out, status, used, seconds):

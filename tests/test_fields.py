@@ -620,3 +620,37 @@ def test_a_path_end_refactors_when_the_column_cache_is_full(monkeypatch):
         assert backend._base.ncol <= 40, backend._base.ncol      # at each certified end
         assert backend._ep is None or backend._ep.base is backend._base
     assert_matches_reference(field.problem([0], [1.32], lam), res.u)
+
+
+def test_a_backend_certificate_is_confirmed_on_the_whole_mesh_once_and_only_when_borderline(monkeypatch):
+    """A backend's own KKT residual within CONFIRM_BELOW of tol stands; above it, the whole-mesh
+    residual is measured, once per solve (it was measured twice), and decides."""
+    import lqh.fields as fields
+    V, F = lqh.icosphere(3)
+    field = lqh.LocalizedField(V, F, solver="local")
+    real = field.backend("local")
+    measure = fields.kkt_residual
+    calls = []
+    monkeypatch.setattr(fields, "kkt_residual", lambda *a: calls.append(1) or measure(*a))
+
+    class Claims:
+        """The local backend, claiming a residual of ``share * tol``."""
+        name, should_stop = "local", None
+
+        def __init__(self, share):
+            self.share = share
+
+        def solve(self, prob):
+            out = real.solve(prob)
+            out.kkt = self.share * prob.tol
+            return out
+    for share in (0.5 * fields.CONFIRM_BELOW, 2 * fields.CONFIRM_BELOW, 3.0):
+        field._backends["local"] = Claims(share)
+        calls.clear()
+        res = field.solve([0], [1.0], 300.0)
+        prob = field.problem([0], [1.0], 300.0)
+        if share < fields.CONFIRM_BELOW:
+            assert not calls and res.kkt_residual == share * 1e-6 and res.ok
+        else:          # measured once; the true residual (far below tol) decides, even against a claim of 3 tol
+            assert len(calls) == 1 and res.ok
+            assert res.kkt_residual == measure(prob.Q, prob.w, prob.lam, res.u, prob.free) < 1e-6

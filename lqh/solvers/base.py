@@ -50,6 +50,7 @@ class Outcome:
     kkt: float = None        # whole-mesh KKT residual, when the backend measured it
     objective: float = None  # whole-mesh objective, when the backend measured it
     support: np.ndarray = None   # sorted indices of u != 0, when the backend knows them
+    kkt_whole_mesh: bool = False  # kkt was measured on the whole mesh (by LocalizedField)
 
 
 class CholeskyFactor:
