@@ -660,10 +660,7 @@ def _serve(conn, mesh_file):
         print(f"lqh-app: error: the solver process could not read its mesh ({exc})", file=sys.stderr)
         os._exit(1)
     finally:
-        try:
-            os.unlink(mesh_file)
-        except OSError:
-            pass
+        _unlink_quietly(mesh_file)
     worker = SolverWorker(mesh, replies=Out(), events=send)
     try:
         while True:
@@ -909,7 +906,7 @@ class SolverProcess:
         try:
             conn, proc = _spawn(_serve, (path,), "lqh-solver")
         except BaseException:
-            os.unlink(path)
+            _unlink_quietly(path)
             raise
         self._proc, self._conn, self._mesh_file = proc, conn, path
         weakref.finalize(self, _unlink_quietly, path)  # (at exit too, if the process never read it)

@@ -239,6 +239,13 @@ def _apply_events(S, s, verts, signs):
     return S2[order], s2[order]
 
 
+def _kkt(g, Sl, s, lw, viol):
+    """The whole-mesh KKT residual from the window's gradient ``g = 2 Q u``: stationarity on the
+    support (window positions ``Sl``, signs ``s``) and the violations ``viol`` off it, relative to ``lam w``."""
+    stat = np.abs(g[Sl] + lw[Sl] * s) / lw[Sl]
+    return float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
+
+
 class _RunResult:
     """What one PDAS run ended with."""
 
@@ -655,8 +662,7 @@ class LocalBackend:
                 # Stationarity on S holds up to the linear solve's accuracy. Its
                 # residual is the solve's residual: refine against it. This and
                 # `viol` are the whole-mesh KKT residual (g vanishes outside W).
-                stat = np.abs(g[Sl] + lw[Sl] * s) / lw[Sl]
-                kkt = float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
+                kkt = _kkt(g, Sl, s, lw, viol)
                 off = win.free.copy()
                 off[Sl] = False
                 for _ in range(3):
@@ -667,10 +673,9 @@ class LocalBackend:
                     uW[Sl] = x2
                     y2 = win.Q @ uW
                     g2 = 2.0 * y2
-                    stat2 = np.abs(g2[Sl] + lw[Sl] * s) / lw[Sl]
                     viol2 = np.zeros(m)
                     viol2[off] = np.maximum(np.abs(g2[off]) - lw[off], 0.0) / lw[off]
-                    kkt2 = float(max(stat2.max(initial=0.0), viol2.max(initial=0.0)))
+                    kkt2 = _kkt(g2, Sl, s, lw, viol2)
                     if not kkt2 < kkt or np.any(np.sign(x2) != s):
                         uW[Sl] = x
                         break
@@ -766,15 +771,12 @@ class LocalBackend:
         if not len(S):
             return None
         tol = prob.tol
-        win, uC, _, lw, absC, Sl = self._window_terms(S, nzC, prob.C, prob.p, prob.lam)
-        if not win.contains(S):
-            return None
+        win, uC, _, lw, absC, Sl = self._window_terms(S, nzC, prob.C, prob.p, prob.lam)   # (S in its core)
         uW, y, _, l1, viol, wrong, entering = K.evaluate(
             win.Q.indptr, win.Q.indices, win.Q.data, uC, Sl, x, s, lw, win.w, win.free, min(tol, 1e-6) * 1e-3)
         if wrong.any() or entering.size:
             return None
-        stat = np.abs(2.0 * y[Sl] + lw[Sl] * s) / lw[Sl]
-        kkt = float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
+        kkt = _kkt(2.0 * y, Sl, s, lw, viol)
         if not kkt <= self.end_margin * tol:
             return None
         r = _RunResult(S, s)
