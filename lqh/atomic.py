@@ -13,15 +13,25 @@ from pathlib import Path
 from .errors import InputError
 
 
-def check_output_path(path):
-    """Raise InputError unless ``path``'s folder exists and ``path`` is not a folder."""
+def check_output_path(path, inputs=()):
+    """Raise InputError unless ``path``'s folder exists, ``path`` is not a folder, and it is none
+    of the files in ``inputs`` (a command never writes over what it reads)."""
     p = Path(path)
     if p.is_dir():
         raise InputError(f"output path is a folder: {path}")
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
         raise InputError(f"output folder does not exist: {parent}")
+    for src in inputs:
+        if _same_file(p, Path(src)):
+            raise InputError(f"output {path} would overwrite {src}: choose another output path")
     return p
+
+
+def _same_file(a, b):
+    if a.exists() and b.exists():
+        return os.path.samefile(a, b)
+    return a.resolve() == b.resolve()
 
 
 @contextmanager

@@ -53,7 +53,7 @@ def cmd_field(args):
     import time
 
     if args.output:
-        check_output_path(args.output)
+        check_output_path(args.output, inputs=(args.mesh,))
     if args.glob and args.lam is not None:
         raise InputError("--global takes no --lam")
     lam = check_lam(args.lam if args.lam is not None else 1e4) if not args.glob else None

@@ -91,8 +91,9 @@ def cmd_deform(args):
     from pathlib import Path
 
     groups = _groups(args.events)
-    for path in [args.output] + ([args.field_out] if args.field_out else []):
-        check_output_path(path)
+    check_output_path(args.output, inputs=(args.mesh,))
+    if args.field_out:
+        check_output_path(args.field_out, inputs=(args.mesh, args.output))
     if Path(args.output).suffix.lower() not in SUPPORTED_EXTENSIONS:
         raise InputError(f"output {args.output}: unsupported extension; use one of "
                          f"{', '.join(sorted(SUPPORTED_EXTENSIONS))}")

@@ -49,7 +49,7 @@ def cmd_merge(args):
     from .merge import merge
     from .mesh import SUPPORTED_EXTENSIONS, read_mesh, write_mesh
 
-    check_output_path(args.output)
+    check_output_path(args.output, inputs=(args.source, args.target))
     ext = Path(args.output).suffix.lower()
     if ext not in SUPPORTED_EXTENSIONS:
         raise InputError(f"cannot write {args.output}: unknown mesh file extension {ext or '(none)'}; "

@@ -89,3 +89,25 @@ def test_console_script_entry_point():
     r = subprocess.run([sys.executable, "-m", "lqh.cli", "field", BAR, "--handles", "0", "--lam", "-1"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.startswith("lqh: error:") and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("make_args", [
+    lambda m, o: ["field", m, "--handles", "0", "--lam", "100", "-o", m],
+    lambda m, o: ["deform", m, "--handle", "0", "--offset", "0", "0.1", "0", "-o", m],
+    lambda m, o: ["deform", m, "--handle", "0", "--offset", "0", "0.1", "0", "-o", o, "--field-out", o],
+    lambda m, o: ["merge", m, m, "-o", m],
+], ids=["field", "deform", "deform field-out", "merge"])
+def test_an_output_that_is_an_input_is_refused_and_the_input_kept(tmp_path, capsys, make_args):
+    """Found trying the tools as a new user: 'lqh merge h.obj h.obj -o h.obj' wrote over h.obj."""
+    mesh = tmp_path / "in.obj"
+    mesh.write_bytes(Path(BAR).read_bytes())
+    out = tmp_path / "out.obj"
+    before = mesh.read_bytes()
+    code, stdout, err = run(capsys, *make_args(str(mesh), str(out)))
+    assert code == 2 and "would overwrite" in err and len(err.strip().splitlines()) == 1, err
+    assert mesh.read_bytes() == before and not out.exists()
+    # the same file under another name (a relative path) is caught too
+    if make_args(str(mesh), str(out))[0] == "field":
+        code, _, err = run(capsys, "field", str(mesh), "--handles", "0", "-o",
+                           str(tmp_path / "." / "in.obj"))
+        assert code == 2 and "would overwrite" in err and mesh.read_bytes() == before
