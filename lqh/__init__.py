@@ -9,14 +9,14 @@ applications" with an exact solver whose cost follows the influence region.
 >>> res.status
 'solved'
 """
-from .errors import InputError, LqhError, MeshError, SolverError
-from .mesh import Mesh, read_mesh, write_mesh, validate_mesh
-from .operators import cotangent_laplacian, mass_matrix
-from .energy import build_energy, kkt_residual, objective
-from .fields import FieldResult, GlobalField, LocalizedField, biharmonic_field, harmonic_field
-from .shapes import bar, grid, icosphere
-from .deform import Deformer, DeformResult, rotation_matrix
-from .merge import MergeReport, merge
+from lqh.errors import InputError, LqhError, MeshError, SolverError
+from lqh.core.mesh import Mesh, read_mesh, write_mesh, validate_mesh
+from lqh.core.operators import cotangent_laplacian, mass_matrix
+from lqh.core.energy import build_energy, kkt_residual, objective
+from lqh.core.fields import FieldResult, GlobalField, LocalizedField, biharmonic_field, harmonic_field
+from lqh.core.shapes import bar, grid, icosphere
+from lqh.deform.deformer import Deformer, DeformResult, rotation_matrix
+from lqh.merge.merging import MergeReport, merge
 
 __all__ = [
     "LqhError", "MeshError", "InputError", "SolverError",

@@ -5,6 +5,10 @@ import numpy as np
 import pytest
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
+# The library finds real meshes only through $LQH_MESHES (or an explicit argument); the tests,
+# and the commands they start, use ../shared/meshes when it is there.
+if SHARED.is_dir():
+    os.environ.setdefault("LQH_MESHES", str(SHARED))
 
 
 def shared_mesh(name):
@@ -22,6 +26,14 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "slow" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _demo_cache(tmp_path_factory):
+    """Demo meshes the app and the figures generate go to a folder of the test run, never the user's cache."""
+    if "LQH_CACHE" not in os.environ:
+        os.environ["LQH_CACHE"] = str(tmp_path_factory.mktemp("lqh-cache"))
+    yield
 
 
 @pytest.fixture

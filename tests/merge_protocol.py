@@ -18,7 +18,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 import lqh
-from lqh.merge import _loop_length, boundary_loops
+from lqh.merge.merging import _loop_length, boundary_loops
 
 # (mesh, axis, quantile of that coordinate): planes that give one loop on each side
 CUTS = {"decimated-knight.off": (0, 0.5), "spot.obj": (1, 0.4), "bunny.off": (1, 0.4)}

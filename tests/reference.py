@@ -8,7 +8,7 @@ enough to be certified.
 """
 import numpy as np
 
-from lqh.energy import kkt_residual, objective
+from lqh.core.energy import kkt_residual, objective
 from lqh.solvers.base import Problem
 from lqh.solvers.clarabel_backend import ClarabelBackend
 

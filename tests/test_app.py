@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.appstate import read_png
+from lqh.app.state import read_png
 
 ROOT = Path(__file__).resolve().parents[1]
 SHOTS = Path(__file__).resolve().parent / "screenshots"
@@ -167,7 +167,7 @@ def test_bad_mesh_load_keeps_the_current_mesh(tmp_path, sphere):
 FAULT = """
 import sys, numpy as np, polyscope as ps, lqh
 sys.path.insert(0, "tests")
-from lqh.app import App
+from lqh.app.viewer import App
 from solver_faults import Raise
 ps.set_use_prefs_file(False); ps.set_allow_headless_backends(True); ps.init("openGL3_egl")
 ps.set_window_size(800, 600); ps.set_frame_tick_limit_fps_mode("ignore_limits")
@@ -222,7 +222,7 @@ def test_no_display_says_so_in_one_line(tmp_path):
 
 def _compare(name, img, tmp_path, mean_tol=2.0, max_share=0.01):
     """Compare with tests/screenshots/NAME.png; LQH_UPDATE_SCREENSHOTS=1 rewrites the reference."""
-    from lqh.appstate import write_png
+    from lqh.app.state import write_png
     ref_path = SHOTS / f"{name}.png"
     if os.environ.get("LQH_UPDATE_SCREENSHOTS") or not ref_path.exists():
         if not os.environ.get("LQH_UPDATE_SCREENSHOTS"):
@@ -313,10 +313,10 @@ def test_crash_then_restore(tmp_path, sphere):
 
 
 def test_app_bench_runs_both_solver_designs(tmp_path, sphere):
-    """python -m lqh.app_bench end to end on a small mesh: its four rows, each with frame statistics; the
+    """python -m benchmarks.app_bench end to end on a small mesh: its four rows, each with frame statistics; the
     drags with the solver on report the solve times of the solves they showed."""
     path, V, F = sphere
-    p = subprocess.run([sys.executable, "-m", "lqh.app_bench", str(path), "--steps", "30", "--size", "320", "240",
+    p = subprocess.run([sys.executable, "-m", "benchmarks.app_bench", str(path), "--steps", "30", "--size", "320", "240",
                         "--json"], capture_output=True, text=True, timeout=300, cwd=ROOT, env=app_env(tmp_path))
     assert p.returncode == 0, p.stderr[-2000:]
     out = json.loads(p.stdout.strip().splitlines()[-1])

@@ -1,15 +1,16 @@
 """The app's state without a window: edits, undo/redo, sessions, the solver worker (thread and process), PNG files."""
 import json
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import lqh
-from lqh.appstate import Params, Session, SolverProcess, SolverWorker, read_png, support_boundary, write_png
-from lqh.app import check_script
+from lqh.app.state import Params, Session, SolverProcess, SolverWorker, read_png, support_boundary, write_png
+from lqh.app.viewer import check_script
 from lqh.errors import InputError
-from lqh.mesh import Mesh
+from lqh.core.mesh import Mesh
 
 
 @pytest.fixture
@@ -122,7 +123,7 @@ def test_support_boundary_ignores_islands_inside_the_support():
 
 
 def test_islands_are_the_still_vertices_inside_the_region():
-    from lqh.appstate import region_parts
+    from lqh.app.state import region_parts
     V, F = lqh.grid(21, 21)
     moved = np.hypot(V[:, 0] - 0.5, V[:, 1] - 0.5) < 0.3
     centre = 10 * 21 + 10
@@ -140,13 +141,27 @@ def test_png_round_trip(tmp_path):
     np.testing.assert_array_equal(read_png(tmp_path / "a.png"), img)
 
 
-def test_default_mesh_asset_is_generated_by_the_project():
-    from lqh.appstate import DEFAULT_MESH
-    from lqh.shapes import blob
-    m = lqh.read_mesh(DEFAULT_MESH)
-    V, F = blob()
-    np.testing.assert_array_equal(m.V, V)
-    np.testing.assert_array_equal(m.F, F)
+def test_the_committed_assets_are_the_generated_demo_meshes():
+    """assets/ holds what lqh.core.demo generates: the same faces, and vertices to a few ulps (the bumps'
+    exp and arccos round differently under different BLAS and libm builds)."""
+    from lqh.core.demo import DEMO_MESHES, demo_mesh
+    assets = Path(__file__).resolve().parents[1] / "assets"
+    assert sorted(p.name for p in assets.glob("*.obj")) == sorted(DEMO_MESHES)
+    for name in DEMO_MESHES:
+        m = lqh.read_mesh(assets / name)
+        V, F = demo_mesh(name)
+        np.testing.assert_array_equal(m.F, F)
+        np.testing.assert_allclose(m.V, V, rtol=0, atol=1e-14 * np.abs(V).max())
+
+
+def test_an_installed_package_generates_the_demo_meshes_into_its_cache(tmp_path, monkeypatch):
+    from lqh.core.demo import demo_mesh, demo_mesh_path
+    monkeypatch.setenv("LQH_CACHE", str(tmp_path))
+    p = demo_mesh_path("merge_head.obj")
+    assert p.parent == tmp_path / "demo" and p.is_file()
+    stamp = p.stat().st_mtime_ns
+    assert demo_mesh_path("merge_head.obj") == p and p.stat().st_mtime_ns == stamp   # generated once
+    np.testing.assert_array_equal(lqh.read_mesh(p).F, demo_mesh("merge_head.obj")[1])
 
 
 @WORKERS
@@ -213,7 +228,7 @@ def test_the_solver_process_comes_back_after_a_crash(session):
 def test_a_process_reply_is_rebuilt_bit_for_bit(session):
     """Only the rows that moved cross the pipe; the arrays rebuilt from them are the solver's own."""
     from dataclasses import replace as dc_replace
-    from lqh.appstate import SolveReply, _pack, _unpack
+    from lqh.app.state import SolveReply, _pack, _unpack
     s = session
     n = len(s.mesh.V)
     rng = np.random.default_rng(1)
@@ -245,7 +260,7 @@ def test_a_script_without_a_main_guard_is_not_run_again_by_the_solver_process(tm
     script = tmp_path / "noguard.py"
     script.write_text(f"""
 import lqh
-from lqh.appstate import Session, SolverProcess
+from lqh.app.state import Session, SolverProcess
 with open({str(marker)!r}, "a") as fh:
     fh.write("run\\n")
 s = Session(lqh.read_mesh({str(tmp_path / "m.obj")!r}))
@@ -268,7 +283,7 @@ def test_run_in_process_result_error_and_death(tmp_path):
     """The app's loads and merges run in a process of their own: a result comes back, an error is one line,
     and a process that dies is reported, never waited for."""
     import os
-    from lqh.appstate import run_in_process
+    from lqh.app.state import run_in_process
     t, box = run_in_process(lqh.icosphere, 1)
     t.join(120)
     V, F = box["out"]
@@ -286,7 +301,7 @@ def test_spawns_at_once_keep_the_main_module():
     """Each spawn hides __main__ while its child starts; two at once must not leave it hidden."""
     import sys
     import threading
-    from lqh.appstate import run_in_process
+    from lqh.app.state import run_in_process
     main = sys.modules["__main__"]
     for _ in range(4):
         jobs = []
@@ -319,7 +334,7 @@ def _process_after_one_solve(s, z):
 def test_a_solver_process_that_cannot_restart_answers_with_an_error(session, monkeypatch):
     import os
     import signal
-    import lqh.appstate as appstate
+    import lqh.app.state as appstate
     s = session
     w = _process_after_one_solve(s, 0.2)
     try:
@@ -363,7 +378,7 @@ def test_the_solver_process_leaves_no_mesh_file(session, tmp_path, monkeypatch):
     import sys
     from pathlib import Path
     root = Path(__file__).resolve().parents[1]
-    code = ("import lqh; from lqh.appstate import SolverProcess; "
+    code = ("import lqh; from lqh.app.state import SolverProcess; "
             f"SolverProcess(lqh.read_mesh({str(s.mesh.path)!r})).stop()")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=root,
                        env={**os.environ, "TMPDIR": str(tmp_path), "PYTHONPATH": str(root)})

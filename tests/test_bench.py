@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh import bench
-from lqh.cli import main
+from lqh.bench import solver as bench
+from lqh.cli.main import main
 
 ROW_KEYS = ("mesh", "run", "n_vertices", "n_faces", "handle", "lam", "target_support", "support", "setup_s",
             "local_cold_s", "local_warm_p_s", "local_warm_lam_s", "local_warm_s", "local_status",
@@ -160,7 +160,7 @@ def test_warm_drag_rows_and_columns():
 
 
 def test_deform_bench_rows_on_a_small_mesh():
-    from lqh.deform_bench import bench_mesh, format_table
+    from lqh.bench.deform import bench_mesh, format_table
     V, F = lqh.icosphere(4)
     rows = bench_mesh("ico4", V, F, steps=3, support=300, log=lambda s: None)
     runs = [r["run"] for r in rows]

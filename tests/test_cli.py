@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.cli import main
+from lqh.cli.main import main
 
 BAR = str(Path(__file__).resolve().parents[1] / "assets" / "bar.obj")
 
@@ -86,7 +86,7 @@ def test_field_bad_files(tmp_path, capsys):
 
 
 def test_console_script_entry_point():
-    r = subprocess.run([sys.executable, "-m", "lqh.cli", "field", BAR, "--handles", "0", "--lam", "-1"],
+    r = subprocess.run([sys.executable, "-m", "lqh", "field", BAR, "--handles", "0", "--lam", "-1"],
                        capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.startswith("lqh: error:") and "Traceback" not in r.stderr
 

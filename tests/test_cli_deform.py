@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.cli import main
+from lqh.cli.main import main
 
 BAR = str(Path(__file__).resolve().parents[1] / "assets" / "bar.obj")
 KEYS = ("n_vertices", "mode", "lam", "radius", "support_size", "moved_vertices", "max_displacement",

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.deform import Deformer, rotation_matrix
+from lqh.deform.deformer import Deformer, rotation_matrix
 from lqh.errors import InputError
-from lqh.fields import free_vertices
+from lqh.core.fields import free_vertices
 from conftest import shared_mesh
 from reference import assert_matches_reference, clarabel_group_reference, group_kkt
 

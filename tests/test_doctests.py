@@ -5,7 +5,7 @@ import importlib
 import pytest
 
 
-@pytest.mark.parametrize("name", ["lqh", "lqh.fields", "lqh.deform"])
+@pytest.mark.parametrize("name", ["lqh", "lqh.core.fields", "lqh.deform.deformer"])
 def test_docstring_examples(name):
     mod = importlib.import_module(name)
     failed, attempted = doctest.testmod(mod, optionflags=doctest.NORMALIZE_WHITESPACE)

@@ -5,7 +5,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 import lqh
-from lqh.energy import build_energy
+from lqh.core.energy import build_energy
 from lqh.solvers.base import CholeskyFactor, factor_spd
 from lqh.solvers.local import _submatrix, posmap
 
@@ -112,7 +112,7 @@ def test_without_cholespy_everything_is_superlu(monkeypatch):
 
 def test_the_group_solvers_preconditioner_is_a_cholesky_factor_and_changes_nothing():
     """A rotation drag (the group solver): the same optimum with either preconditioner factor."""
-    from lqh.deform import Deformer, rotation_matrix
+    from lqh.deform.deformer import Deformer, rotation_matrix
     V, F = lqh.icosphere(4)
     E = build_energy(V, F)
     region = np.flatnonzero(np.linalg.norm(V - V[0], axis=1) < 0.15)

@@ -13,9 +13,9 @@ import pytest
 import scipy.sparse.linalg as sla
 
 import lqh
-import lqh.fields
-from lqh import cli
-from lqh.energy import kkt_residual
+import lqh.core.fields
+from lqh.cli import main as cli
+from lqh.core.energy import kkt_residual
 from lqh.errors import SolverError
 from lqh.solvers.base import Outcome
 from lqh.solvers import group as group_module
@@ -133,7 +133,7 @@ def test_osqp_time_limit_reached_is_reported(mesh, monkeypatch):
     """The fallback's time limit is hit: the answer is whatever OSQP had, checked, never 'solved' unchecked."""
     V, F = mesh
     field = lqh.LocalizedField(V, F)
-    monkeypatch.setattr(lqh.fields, "FALLBACK_TIME_LIMIT", 1e-7)
+    monkeypatch.setattr(lqh.core.fields, "FALLBACK_TIME_LIMIT", 1e-7)
     field._backends["local"] = LocalBackend(max_iter=1, pdas_iter=1, fs_iter=1)
     res = field.solve([0], [1.0], LAM)
     assert res.status in ("solved_fallback", "inaccurate", "failed")

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.energy import kkt_residual, objective
+from lqh.core.energy import kkt_residual, objective
 from lqh.errors import InputError
 from reference import assert_matches_reference
 
@@ -625,7 +625,7 @@ def test_a_path_end_refactors_when_the_column_cache_is_full(monkeypatch):
 def test_a_backend_certificate_is_confirmed_on_the_whole_mesh_once_and_only_when_borderline(monkeypatch):
     """A backend's own KKT residual within CONFIRM_BELOW of tol stands; above it, the whole-mesh
     residual is measured, once per solve (it was measured twice), and decides."""
-    import lqh.fields as fields
+    import lqh.core.fields as fields
     V, F = lqh.icosphere(3)
     field = lqh.LocalizedField(V, F, solver="local")
     real = field.backend("local")

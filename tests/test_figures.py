@@ -7,16 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import lqh.figures as figures
-from lqh._font import text_mask
-from lqh.appstate import read_png
+import lqh.viz.figures as figures
+from lqh.viz._font import text_mask
+from lqh.app.state import read_png
 
 ROOT = Path(__file__).resolve().parents[1]
 GREY = tuple(int(round(255 * c)) for c in figures.ZERO_GREY)
 
 
 def run_figures(*argv, timeout=300):
-    return subprocess.run([sys.executable, "-m", "lqh.cli", "figures", *map(str, argv)], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "lqh", "figures", *map(str, argv)], capture_output=True,
                           text=True, timeout=timeout, cwd=ROOT)
 
 
@@ -127,7 +127,7 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, kind):
 # ---- in-process: the parts that need no GL ---------------------------------------
 
 def test_fallbacks_without_the_shared_meshes(monkeypatch, tmp_path):
-    monkeypatch.setattr(figures, "SHARED", tmp_path)
+    monkeypatch.setenv("LQH_MESHES", str(tmp_path))
     for build in (figures.fig2, figures.fig3, figures.fig5):
         fig = build()
         assert fig.notes and "not found" in fig.notes[0]

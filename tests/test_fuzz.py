@@ -18,7 +18,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay
 
 import lqh
-from lqh.deform import Deformer, rotation_matrix
+from lqh.deform.deformer import Deformer, rotation_matrix
 from lqh.errors import LqhError
 from reference import clarabel_group_reference, group_kkt
 

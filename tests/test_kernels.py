@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.energy import build_energy, kkt_residual
+from lqh.core.energy import build_energy, kkt_residual
 from lqh.solvers import _kernels as JIT
 from lqh.solvers import _kernels_np as NP
 from lqh.solvers import kernels
@@ -195,7 +195,7 @@ def run(code, env=None):
 def test_importing_lqh_and_one_shot_commands_do_not_load_numba(tmp_path):
     out = tmp_path / "out.obj"
     code = ("import sys, lqh; print('numba' in sys.modules);"
-            "from lqh.cli import main;"
+            "from lqh.cli.main import main;"
             f"rc = main(['deform', 'assets/blob.obj', '--handle', '0', '--offset', '0.05', '0', '0', '-o', r'{out}']);"
             "print(rc, 'numba' in sys.modules)")
     p = run(code)
@@ -212,7 +212,7 @@ def test_importing_lqh_and_one_shot_commands_do_not_load_numba(tmp_path):
 
 @pytest.mark.skipif("LQH_JIT" in os.environ, reason="LQH_JIT overrides the choice")
 def test_the_cli_choice_does_not_outlive_the_command(tmp_path, monkeypatch):
-    from lqh.cli import main
+    from lqh.cli.main import main
     monkeypatch.chdir(ROOT)
     seen = []
     real = kernels.use

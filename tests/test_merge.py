@@ -7,10 +7,10 @@ import pytest
 from scipy.spatial import cKDTree
 
 import lqh
-from lqh.cli import main
+from lqh.cli.main import main
 from lqh.errors import InputError
-from lqh.merge import boundary_loops, loop_lam_for_radius, match_loops, triangle_quality
-from lqh.shapes import loop_partner, merge_demo_pair, revolution_surface
+from lqh.merge.merging import boundary_loops, loop_lam_for_radius, match_loops, triangle_quality
+from lqh.core.shapes import loop_partner, merge_demo_pair, revolution_surface
 from conftest import shared_mesh
 from merge_protocol import CUTS, Case, rotation
 
@@ -221,7 +221,7 @@ def test_principal_frame_makes_the_localized_merge_rotation_equivariant():
     np.testing.assert_allclose(outR.V, out.V @ R.T, atol=1e-9)
     assert repR.moved_source_vertices == rep.moved_source_vertices
     # the paper's per-axis problems are not: in the xyz frame the rotated correction is another one
-    from lqh.merge import correction_field
+    from lqh.merge.merging import correction_field
     loop = boundary_loops(head[1], head[0])[0]
     D = np.tile([0.03, 0.02, -0.01], (len(loop), 1))
     gap = {}
@@ -236,8 +236,8 @@ def test_principal_frame_makes_the_localized_merge_rotation_equivariant():
 
 
 def test_demo_assets_are_reproducible_and_merge_cleanly(tmp_path):
-    from lqh.demo_assets import write_demo_assets
-    for p in write_demo_assets(tmp_path):
+    from lqh.core.demo import write_demo_assets
+    for p in write_demo_assets(tmp_path, ["merge_body.obj", "merge_head.obj"]):
         assert p.read_bytes() == (ASSETS / p.name).read_bytes()
     head = lqh.read_mesh(ASSETS / "merge_head.obj")
     body = lqh.read_mesh(ASSETS / "merge_body.obj")

@@ -1,4 +1,4 @@
-"""Tests of lqh.mesh: readers, writers, validation and error messages."""
+"""Tests of lqh.core.mesh: readers, writers, validation and error messages."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import lqh.mesh as mesh_mod
+import lqh.core.mesh as mesh_mod
 from lqh.errors import MeshError
-from lqh.mesh import Mesh, mesh_hash, read_mesh, validate_mesh, write_mesh
+from lqh.core.mesh import Mesh, mesh_hash, read_mesh, validate_mesh, write_mesh
 
 MESH_DIR = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.operators import cotangent_laplacian, mass_matrix
+from lqh.core.operators import cotangent_laplacian, mass_matrix
 
 
 def perturbed_grid(nx=12, ny=9, seed=0):
@@ -40,7 +40,7 @@ def test_operators_match_libigl(name):
     m = mass_matrix(V, F).diagonal()
     mi = igl.massmatrix(V, F, igl.MASSMATRIX_TYPE_VORONOI).diagonal()
     np.testing.assert_allclose(m, mi, rtol=1e-12)
-    assert np.isclose(m.sum(), lqh.operators.face_areas(V, F).sum())
+    assert np.isclose(m.sum(), lqh.core.operators.face_areas(V, F).sum())
 
 
 def test_linear_precision_on_planar_meshes(rng):

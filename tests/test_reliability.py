@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.cli import main
-from lqh.deform import Deformer
+from lqh.cli.main import main
+from lqh.deform.deformer import Deformer
 from lqh.errors import InputError, MeshError
-from lqh.shapes import merge_demo_pair
+from lqh.core.shapes import merge_demo_pair
 
 ROOT = Path(__file__).resolve().parents[1]
 V0, F0 = lqh.icosphere(2)                   # 162 vertices, 320 faces
@@ -92,7 +92,7 @@ def test_validated_arrays_are_not_checked_twice_but_mutated_ones_are(tmp_path):
     p = tmp_path / "s.obj"
     lqh.write_mesh(p, V0, F0)
     m = lqh.read_mesh(p)
-    from lqh.mesh import is_known_valid
+    from lqh.core.mesh import is_known_valid
     assert is_known_valid(m.V, m.F)
     m.V[3] = np.nan                                   # the cheap checks always run
     with pytest.raises(MeshError, match="vertex 3 has a non-finite"):
@@ -166,7 +166,7 @@ def test_needle_triangles_are_accepted_and_the_status_is_honest(energy, aspect):
     """Needles pass the zero-area check (2*area/longest^2 >> 1e-12) and are solved. The biharmonic
     system's condition grows like aspect^-4: certified down to 1:1000 needles, beyond that the
     status says "inaccurate" (never "solved" with a residual above tol)."""
-    from lqh.energy import kkt_residual
+    from lqh.core.energy import kkt_residual
     V, F = lqh.grid(6, 6)
     V = V.copy()
     V[:, 1] *= aspect
@@ -298,7 +298,7 @@ def test_a_real_process_prints_no_traceback(tmp_path):
     bad = tmp_path / "garbage.stl"
     bad.write_bytes(b"solid x\n facet normal 0 0 0\n  outer loop\n   vertex 0 0 0\n")
     for argv in (["field", str(bad), "--handles", "0"], ["figures", "--out", str(bad)]):
-        p = subprocess.run([sys.executable, "-m", "lqh.cli", *argv], capture_output=True, text=True, timeout=120)
+        p = subprocess.run([sys.executable, "-m", "lqh", *argv], capture_output=True, text=True, timeout=120)
         assert p.returncode == 2, p.stderr
         one_line_error(p.stderr)
 

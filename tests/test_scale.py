@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import lqh
-import lqh.mesh
-from lqh.cli import main
-from lqh.energy import setup_bytes
+import lqh.core.mesh
+from lqh.cli.main import main
+from lqh.core.energy import setup_bytes
 from lqh.errors import MeshError
 
 
@@ -18,13 +18,13 @@ def small_memory(tmp_path, monkeypatch):
     """A fake /proc/meminfo that says 50 MB are available."""
     fake = tmp_path / "meminfo"
     fake.write_text("MemTotal:       1000000 kB\nMemFree:          40000 kB\nMemAvailable:      48828 kB\n")
-    monkeypatch.setattr(lqh.mesh, "MEMINFO", str(fake))
-    assert lqh.mesh.mem_available() == 48828 * 1024
+    monkeypatch.setattr(lqh.core.mesh, "MEMINFO", str(fake))
+    assert lqh.core.mesh.mem_available() == 48828 * 1024
     return fake
 
 
 def test_mem_available_reads_the_real_meminfo():
-    avail = lqh.mesh.mem_available()
+    avail = lqh.core.mesh.mem_available()
     assert avail is None or avail > 0
 
 
@@ -35,7 +35,7 @@ def test_a_mesh_too_big_to_set_up_is_refused_before_it_is_attempted(small_memory
     need = setup_bytes(len(V), len(F))
     assert need > 48828 * 1024
     calls = []
-    monkeypatch.setattr(lqh.energy, "cotangent_laplacian", lambda *a: calls.append(1))
+    monkeypatch.setattr(lqh.core.energy, "cotangent_laplacian", lambda *a: calls.append(1))
     with pytest.raises(MeshError) as info:
         lqh.build_energy(V, F)
     msg = str(info.value)
@@ -60,7 +60,7 @@ def test_a_file_too_big_to_read_is_refused_before_reading(small_memory, tmp_path
         lqh.read_mesh(p)
     assert str(p) not in opened
     monkeypatch.undo()
-    monkeypatch.setattr(lqh.mesh, "MEMINFO", str(small_memory))
+    monkeypatch.setattr(lqh.core.mesh, "MEMINFO", str(small_memory))
     out = tmp_path / "out.obj"
     code = main(["deform", str(p), "--handle", "0", "--offset", "0", "0.1", "-o", str(out)])
     err = capsys.readouterr().err
@@ -69,13 +69,13 @@ def test_a_file_too_big_to_read_is_refused_before_reading(small_memory, tmp_path
 
 
 def test_no_meminfo_means_no_guard(tmp_path, monkeypatch):
-    monkeypatch.setattr(lqh.mesh, "MEMINFO", str(tmp_path / "absent"))
-    assert lqh.mesh.mem_available() is None
+    monkeypatch.setattr(lqh.core.mesh, "MEMINFO", str(tmp_path / "absent"))
+    assert lqh.core.mesh.mem_available() is None
     lqh.build_energy(*lqh.icosphere(2))
 
 
 def test_scale_check_small_run():
-    from lqh.scale_check import format_table, run
+    from benchmarks.scale_check import format_table, run
     res = run("heightfield", 60, support=200, cli=True)
     assert res["n_vertices"] == 3600 and res["status"] == "solved" and res["cli_exit"] == 0
     assert 100 <= res["support"] <= 400 and res["cli_matches_library"]
@@ -85,7 +85,7 @@ def test_scale_check_small_run():
 
 @pytest.mark.slow
 def test_one_million_vertices_library_and_cli():
-    p = subprocess.run([sys.executable, "-m", "lqh.scale_check", "--json"], capture_output=True, text=True,
+    p = subprocess.run([sys.executable, "-m", "benchmarks.scale_check", "--json"], capture_output=True, text=True,
                        timeout=1800)
     assert p.returncode == 0, p.stderr[-2000:]
     res = json.loads(p.stdout)

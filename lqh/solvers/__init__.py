@@ -10,20 +10,20 @@
 Clarabel is optional (``pip install lqh[test]``); asking for it without it
 installed raises :class:`~lqh.errors.SolverError` naming the install command.
 """
-from .base import Problem, Outcome  # noqa: F401
+from lqh.solvers.base import Problem, Outcome  # noqa: F401
 
 BACKENDS = ("auto", "local", "osqp", "clarabel")
 
 
 def make_backend(name):
-    from ..errors import SolverError
+    from lqh.errors import SolverError
     if name == "osqp":
-        from .osqp_backend import OSQPBackend
+        from lqh.solvers.osqp_backend import OSQPBackend
         return OSQPBackend()
     if name == "clarabel":
-        from .clarabel_backend import ClarabelBackend
+        from lqh.solvers.clarabel_backend import ClarabelBackend
         return ClarabelBackend()
     if name in ("local", "auto"):
-        from .local import LocalBackend
+        from lqh.solvers.local import LocalBackend
         return LocalBackend()
     raise SolverError(f"unknown solver {name!r}; choose one of {', '.join(BACKENDS)}")

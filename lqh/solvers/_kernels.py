@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ._exact_apply import exact_update as _exact_update_py
+from lqh.solvers._exact_apply import exact_update as _exact_update_py
 
 _JIT = dict(cache=True, nogil=True, boundscheck=False)
 

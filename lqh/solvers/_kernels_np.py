@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from . import _exact_apply
+from lqh.solvers import _exact_apply
 
 # the exact path's state update: the same source runs compiled in _kernels
 exact_update = _exact_apply.exact_update

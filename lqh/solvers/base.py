@@ -32,7 +32,7 @@ class Problem:
     free: np.ndarray
     tol: float
     key: tuple
-    E: object = None      # the lqh.energy.Energy this problem came from
+    E: object = None      # the lqh.core.energy.Energy this problem came from
     V: np.ndarray = None  # vertex positions, for geometric first guesses
 
     @property

@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from ..energy import kkt_residual, objective
-from ..errors import SolverError
-from .base import Outcome, polish_support, refine_support
+from lqh.core.energy import kkt_residual, objective
+from lqh.errors import SolverError
+from lqh.solvers.base import Outcome, polish_support, refine_support
 
 
 class ClarabelBackend:

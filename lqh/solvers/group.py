@@ -48,10 +48,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .kernels import K
-from .base import factor_spd, splu_spd
-from ._kernels_np import _gather, _positions
-from .local import _submatrix, posmap
+from lqh.solvers.kernels import K
+from lqh.solvers.base import factor_spd, splu_spd
+from lqh.solvers._kernels_np import _gather, _positions
+from lqh.solvers.local import _submatrix, posmap
 
 __all__ = ["GroupOutcome", "GroupSolver", "group_kkt_residual", "group_objective"]
 
@@ -327,7 +327,7 @@ class GroupSolver:
         stalls = 0
         while len(S):
             if self.should_stop is not None and self.should_stop():
-                from ..errors import Cancelled
+                from lqh.errors import Cancelled
                 raise Cancelled("the solve was superseded by a newer request")
             if blocks is None or not np.array_equal(blocks[0], S):
                 blocks = (S, *_blocks(self.Q, S, C, P, self._pm))

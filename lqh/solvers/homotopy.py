@@ -47,8 +47,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._kernels_np import _gather, _positions
-from .kernels import K
+from lqh.solvers._kernels_np import _gather, _positions
+from lqh.solvers.kernels import K
 
 _EMPTY = np.zeros(0, dtype=np.int64)
 
@@ -415,7 +415,7 @@ class ExactPath:
                 raise _Abort("too many events")
             stop = self.bk.should_stop
             if stop is not None and self.events % 16 == 0 and stop():
-                from ..errors import Cancelled
+                from lqh.errors import Cancelled
                 raise Cancelled("the solve was superseded by a newer request")
             t, i, sg = ev
             self.t = t

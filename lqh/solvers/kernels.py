@@ -53,9 +53,9 @@ class _Kernels:
         if name.startswith("__"):
             raise AttributeError(name)
         if chosen() == "numba":
-            from . import _kernels as impl
+            from lqh.solvers import _kernels as impl
         else:
-            from . import _kernels_np as impl
+            from lqh.solvers import _kernels_np as impl
         fn = getattr(impl, name)
         self.__dict__[name] = fn
         return fn

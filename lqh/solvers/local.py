@@ -76,10 +76,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs
 
-from ._kernels_np import _gather, _positions   # the index-set helpers both kernel versions share
-from .kernels import K
-from .base import CholeskyFactor, Outcome, factor_spd
-from .homotopy import ExactPath, _Abort
+from lqh.solvers._kernels_np import _gather, _positions   # the index-set helpers both kernel versions share
+from lqh.solvers.kernels import K
+from lqh.solvers.base import CholeskyFactor, Outcome, factor_spd
+from lqh.solvers.homotopy import ExactPath, _Abort
 
 # Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh.
 # Measured on the unit sphere (method.md §2 data: lam 4.7e4, p 0.3 gives a
@@ -121,8 +121,8 @@ def warm_up():
     The first compilation on a machine takes a few seconds; the app runs this
     on its solver thread at start-up so that the first drag does not wait.
     """
-    from ..fields import LocalizedField
-    from ..shapes import icosphere
+    from lqh.core.fields import LocalizedField
+    from lqh.core.shapes import icosphere
     K.warm_up()
     V, F = icosphere(2)
     field = LocalizedField(V, F)
@@ -388,7 +388,7 @@ class LocalBackend:
             return K.guess_region(L.indptr, L.indices, V, handles.astype(np.int64), r, sign, self._is_free,
                                   self._pm)
         from scipy.spatial import cKDTree
-        from ._kernels_np import bfs_region
+        from lqh.solvers._kernels_np import bfs_region
         tree = cKDTree(V[handles])
 
         def nearest(ids):
@@ -627,7 +627,7 @@ class LocalBackend:
         t_start = time.perf_counter()
         while it < max_iter or (safe and it < self.fs_iter and time.perf_counter() - t_start < self.fs_seconds):
             if self.should_stop is not None and self.should_stop():
-                from ..errors import Cancelled
+                from lqh.errors import Cancelled
                 raise Cancelled("the solve was superseded by a newer request")
             it += 1
             Sl, inside = (None, False) if win is None or self._win is not win else K.locate(win.W, win.core, S)

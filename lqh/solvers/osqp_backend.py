@@ -25,8 +25,8 @@ import time
 import numpy as np
 import scipy.sparse as sp
 
-from ..energy import kkt_residual
-from .base import Outcome, refine_support
+from lqh.core.energy import kkt_residual
+from lqh.solvers.base import Outcome, refine_support
 
 _SETTINGS = dict(polishing=True, warm_starting=True, verbose=False, max_iter=50_000,
                  polish_refine_iter=10, adaptive_rho=True)

@@ -53,14 +53,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .energy import DISCRETIZATIONS, ENERGIES, build_energy, check_choice
-from .errors import InputError
-from .mesh import validate_mesh
-from .fields import (GlobalField, LocalizedField, _as_index_array, check_lam, check_positive, constraints,
+from lqh.core.energy import DISCRETIZATIONS, ENERGIES, build_energy, check_choice
+from lqh.errors import InputError
+from lqh.core.mesh import validate_mesh
+from lqh.core.fields import (GlobalField, LocalizedField, _as_index_array, check_lam, check_positive, constraints,
                      free_vertices)
-from .solvers import BACKENDS
-from .solvers.group import GroupSolver
-from .solvers.local import lam_for_radius
+from lqh.solvers import BACKENDS
+from lqh.solvers.group import GroupSolver
+from lqh.solvers.local import lam_for_radius
 
 __all__ = ["Deformer", "DeformResult", "MODES", "rotation_matrix"]
 
@@ -409,8 +409,8 @@ class Deformer:
         indices, one SuperLU) gives the same bits whatever path the solver
         took to find the support. Returns ``(u, whole-mesh KKT residual)``.
         """
-        from .energy import kkt_residual
-        from .solvers.base import polish_support
+        from lqh.core.energy import kkt_residual
+        from lqh.solvers.base import polish_support
         out = polish_support(prob, u, u[prob.free] == 0)
         if np.any(np.sign(out[prob.free]) != np.sign(u[prob.free])):
             out = u                                  # not this support's optimum after all: keep u

@@ -1,9 +1,9 @@
 """Speed of a drag: warm deformation steps per mode, against the cold solve and the lower bound.
 
-``python -m lqh.deform_bench [MESH ...] [--steps 20] [--support 2000] [--json]``
+``lqh bench --deform [MESH ...]``, or ``python -m lqh.bench.deform [MESH ...] [--steps 20] [--support 2000] [--json]``
 
-For each mesh (default: ../shared/meshes/horse.ply, 48,485 vertices, when it
-exists, and the generated 40,962-vertex blob) one handle vertex is dragged:
+For each mesh (default: horse.ply, 48,485 vertices, from ``$LQH_MESHES`` when it
+is there, and the generated 40,962-vertex blob) one handle vertex is dragged:
 lam is chosen so that the grouped support has about ``--support`` vertices at
 the drag's middle step, then ``--steps`` drag steps each change the offset by
 2% (at a fixed lam the support grows with the offset: the table gives its
@@ -35,7 +35,7 @@ import numpy as np
 
 
 def _lower_bound(E, C, S, reps=3):
-    from .solvers.base import splu_spd
+    from lqh.solvers.base import splu_spd
     S = np.setdiff1d(S, C)
     A = E.Q[S][:, S]
     b = np.ones(len(S))
@@ -48,10 +48,10 @@ def _lower_bound(E, C, S, reps=3):
 
 
 def bench_mesh(name, V, F, steps=20, support=2000, log=print):
-    from .bench import calibrate_lam
-    from .deform import Deformer, rotation_matrix
-    from .energy import build_energy
-    from .fields import LocalizedField
+    from lqh.bench.solver import calibrate_lam
+    from lqh.deform.deformer import Deformer, rotation_matrix
+    from lqh.core.energy import build_energy
+    from lqh.core.fields import LocalizedField
     t = time.perf_counter()
     E = build_energy(V, F)
     setup = time.perf_counter() - t
@@ -131,23 +131,25 @@ def format_table(rows):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m lqh.deform_bench", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m lqh.bench.deform", description=__doc__.splitlines()[0])
     p.add_argument("meshes", nargs="*")
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--support", type=int, default=2000)
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     import lqh
-    from .shapes import blob
-    from .solvers.local import warm_up
+    from lqh.core.demo import reference_meshes
+    from lqh.core.shapes import blob
+    from lqh.solvers.local import warm_up
     warm_up()                      # load (or compile) the solver kernels before anything is timed
     work = []
     for path in args.meshes:
         m = lqh.read_mesh(path)
         work.append((Path(path).name, m.V, m.F))
     if not args.meshes:
-        horse = Path(__file__).resolve().parents[2] / "shared" / "meshes" / "horse.ply"
-        if horse.exists():
+        folder = reference_meshes()
+        horse = folder / "horse.ply" if folder else None
+        if horse is not None and horse.exists():
             m = lqh.read_mesh(horse)
             work.append(("horse.ply", m.V, m.F))
         V, F = blob(6)

@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 
-from .errors import InputError
+from lqh.errors import InputError
 
 
 class _Ordered(argparse.Action):
@@ -85,9 +85,9 @@ def _groups(events):
 
 
 def cmd_deform(args):
-    from .atomic import check_output_path, save_npy
-    from .deform import Deformer, rotation_matrix
-    from .mesh import SUPPORTED_EXTENSIONS, read_mesh, write_mesh
+    from lqh.core.atomic import check_output_path, save_npy
+    from lqh.deform.deformer import Deformer, rotation_matrix
+    from lqh.core.mesh import SUPPORTED_EXTENSIONS, read_mesh, write_mesh
     from pathlib import Path
 
     groups = _groups(args.events)

@@ -1,13 +1,13 @@
-"""Merging benchmark: ``python -m lqh.merge_bench [--repeat N] [MESH ...]``.
+"""Merging benchmark: ``python -m benchmarks.merge_bench [--repeat N] [MESH ...]``.
 
 Times :func:`lqh.merge` with the localized field against the harmonic
 baseline, measured in the same run, on 25k-vertex sources (the issue's speed
 measure: at most 1 s for the localized merge):
 
-* ``demo-25k``: the demo head (:func:`lqh.shapes.merge_demo_pair`) at about
+* ``demo-25k``: the demo head (:func:`lqh.core.shapes.merge_demo_pair`) at about
   26k vertices onto its body, always available;
 * ``face.obj`` (25,905 vertices) from ``../shared/meshes`` when present,
-  onto a generated tube (:func:`lqh.shapes.loop_partner`);
+  onto a generated tube (:func:`lqh.core.shapes.loop_partner`);
 * any open MESH given on the command line, onto a generated tube.
 
 Each row is the median of ``--repeat`` runs (default 3). ``solve`` is the
@@ -21,9 +21,9 @@ import statistics
 import sys
 from pathlib import Path
 
-from .mesh import read_mesh
-from .merge import merge
-from .shapes import loop_partner, merge_demo_pair
+from lqh.core.mesh import read_mesh
+from lqh.merge.merging import merge
+from lqh.core.shapes import loop_partner, merge_demo_pair
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 
@@ -66,7 +66,7 @@ def run(paths, repeat=3):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m lqh.merge_bench", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.merge_bench", description=__doc__.splitlines()[0])
     ap.add_argument("meshes", nargs="*", metavar="MESH", help="open meshes to use as sources")
     ap.add_argument("--repeat", type=int, default=3, help="runs per row; the median is shown (default 3)")
     args = ap.parse_args(argv)

@@ -5,7 +5,7 @@ and the parameters, with undo/redo and JSON sessions. :class:`SolverWorker`
 runs deformations on a background thread (the newest request wins), and
 :class:`SolverProcess`, which the app uses, runs one in a process of its own.
 :func:`write_png` writes screenshots atomically with no imaging dependency.
-The polyscope front end is :mod:`lqh.app`.
+The polyscope front end is :mod:`lqh.app.viewer`.
 """
 from __future__ import annotations
 
@@ -25,11 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import Cancelled, InputError, LqhError
-from .solvers import local as local_solver
+from lqh.errors import Cancelled, InputError, LqhError
+from lqh.solvers import local as local_solver
 
-ASSETS = Path(__file__).resolve().parent.parent / "assets"
-DEFAULT_MESH = ASSETS / "blob.obj"
+DEFAULT_MESH = "blob.obj"          # a demo mesh (lqh.core.demo), generated into the cache when absent
 MODES = ("grouped", "paper", "field", "global")
 ENERGIES = ("biharmonic", "harmonic")
 DISCRETIZATIONS = ("consistent", "paper")
@@ -96,7 +95,7 @@ class Session:
     def mesh_hash(self):
         """SHA-256 of the mesh, computed once (autosaves every few seconds must not rehash a big mesh)."""
         if getattr(self, "_hash", None) is None:
-            from .mesh import mesh_hash
+            from lqh.core.mesh import mesh_hash
             self._hash = mesh_hash(self.mesh.V, self.mesh.F)
         return self._hash
 
@@ -221,7 +220,7 @@ class Session:
                 "params": dict(self.params.__dict__)}
 
     def save(self, path):
-        from .atomic import atomic_open
+        from lqh.core.atomic import atomic_open
         data = json.dumps(self.to_json(), indent=1).encode()
         with atomic_open(path, "wb") as fh:
             fh.write(data)
@@ -386,7 +385,7 @@ class Autosave:
                 if save.exists():
                     a.offer = str(save)
             # keep the crashed run's session until the user decides: autosave to a new file
-            from .atomic import atomic_open
+            from lqh.core.atomic import atomic_open
             with atomic_open(marker, "wb") as fh:
                 fh.write(str(os.getpid()).encode())
         except OSError:
@@ -537,8 +536,8 @@ class SolverWorker:
         return req.canonical or time.monotonic() - t0 > self.cancel_after
 
     def _deformer(self, p):
-        from .deform import Deformer
-        from .energy import build_energy
+        from lqh.deform.deformer import Deformer
+        from lqh.core.energy import build_energy
         ek = (p.energy, p.discretization)
         if ek not in self._energies:
             self._energies[ek] = build_energy(self.mesh.V, self.mesh.F, p.energy, p.discretization)
@@ -795,8 +794,8 @@ def merge_both(source, target):
 
     The app's merge view runs this with :func:`run_in_process`.
     """
-    from .merge import merge
-    from .mesh import read_mesh
+    from lqh.merge.merging import merge
+    from lqh.core.mesh import read_mesh
     src, tgt = read_mesh(source), read_mesh(target)
     out = {}
     for fld in ("harmonic", "localized"):
@@ -863,7 +862,7 @@ class SolverProcess:
     in a window, the wait for the screen's refresh), so a solver *thread* ran
     only in the gaps the frames left it: at a fixed lambda on the horse its
     solves took 0.5-0.8 s against 40-50 ms in a process (``python -m
-    lqh.app_bench --lam 1.5e5``), and the app had to pause every frame to let
+    benchmarks.app_bench --lam 1.5e5``), and the app had to pause every frame to let
     it run at all. A process has its own interpreter. It runs a
     :class:`SolverWorker` (so the newest request still wins, and superseded
     canonical solves are still cancelled); this object numbers the requests
@@ -1049,7 +1048,7 @@ class SolverProcess:
 # ---------------------------------------------------------------------------
 def write_png(path, rgba):
     """Write an (h, w, 3|4) uint8 image as PNG, atomically."""
-    from .atomic import atomic_open
+    from lqh.core.atomic import atomic_open
     img = np.ascontiguousarray(rgba, dtype=np.uint8)
     h, w, c = img.shape
     raw = b"".join(b"\x00" + img[y].tobytes() for y in range(h))

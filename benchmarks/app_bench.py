@@ -1,6 +1,6 @@
 """Responsiveness of the app: frame times during a scripted drag, with and without the solver.
 
-``python -m lqh.app_bench [MESH] [--steps 100] [--size W H]`` opens the mesh
+``python -m benchmarks.app_bench [MESH] [--steps 100] [--size W H]`` opens the mesh
 headlessly (EGL), makes a handle region, and Ctrl+drags it for ``--steps``
 frames through synthetic mouse events, one frame per step, while the solver
 re-solves (the newest request wins). It prints a table of the frame-time
@@ -34,7 +34,7 @@ def _stats(xs):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m lqh.app_bench", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.app_bench", description=__doc__.splitlines()[0])
     p.add_argument("mesh", nargs="?")
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--size", type=int, nargs=2, default=(1280, 800))
@@ -46,10 +46,10 @@ def main(argv=None):
 
     import polyscope as ps
     import lqh
-    from .app import App
-    from .appstate import SolverWorker
-    from .mesh import Mesh
-    from .shapes import blob
+    from lqh.app.viewer import App
+    from lqh.app.state import SolverWorker
+    from lqh.core.mesh import Mesh
+    from lqh.core.shapes import blob
 
     shared = Path(__file__).resolve().parents[2] / "shared" / "meshes" / "horse.ply"
     if args.mesh:

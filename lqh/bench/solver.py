@@ -8,8 +8,8 @@ row with a quarter of the mesh.
 
 Columns (all wall-clock, median of a few repeats):
 
-* set-up – :func:`lqh.energy.build_energy`, paid once per mesh;
-* local cold – a fresh :class:`~lqh.fields.LocalizedField` (no warm state)
+* set-up – :func:`lqh.core.energy.build_energy`, paid once per mesh;
+* local cold – a fresh :class:`~lqh.core.fields.LocalizedField` (no warm state)
   reusing the built energy, one solve;
 * local warm – a re-solve after the handle value changed by 5%, and after
   ``lam`` changed by 10%;
@@ -42,11 +42,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .energy import build_energy
-from .errors import InputError, SolverError
-from .fields import LocalizedField
-from .solvers.base import splu_spd
-from .solvers.local import lam_for_radius
+from lqh.core.demo import reference_meshes
+from lqh.core.energy import build_energy
+from lqh.errors import InputError, SolverError
+from lqh.core.fields import LocalizedField
+from lqh.solvers.base import splu_spd
+from lqh.solvers.local import lam_for_radius
 
 __all__ = ["Workload", "default_workloads", "run_bench", "format_table", "plot", "peak_rss_mb",
            "PAPER_TABLE1", "OSQP_LIMIT", "CLARABEL_LIMIT", "CLARABEL_QUICK_LIMIT", "LARGE_LIMIT"]
@@ -89,11 +90,6 @@ class Workload:
     source: str = ""
 
 
-def shared_meshes_dir():
-    import lqh
-    return Path(lqh.__file__).resolve().parents[2] / "shared" / "meshes"
-
-
 def _grid_for(n_vertices):
     """A near-square grid with about ``n_vertices`` vertices and square cells."""
     nx = max(2, int(round(math.sqrt(n_vertices))))
@@ -103,14 +99,14 @@ def _grid_for(n_vertices):
 
 def _grid_loader(nx, ny):
     def load():
-        from .shapes import grid
+        from lqh.core.shapes import grid
         return grid(nx, ny, 1.0, (ny - 1) / (nx - 1))
     return load
 
 
 def _ico_loader(k):
     def load():
-        from .shapes import icosphere
+        from lqh.core.shapes import icosphere
         return icosphere(k)
     return load
 
@@ -125,7 +121,8 @@ def default_workloads(quick=False, meshes=(), mesh_names=None):
     ``quick``: Woody, the 2.5k and 10k icospheres and the given meshes, no quarter-mesh runs.
     """
     out = []
-    woody = shared_meshes_dir() / "woody.obj"
+    folder = reference_meshes()
+    woody = folder / "woody.obj" if folder else Path("woody.obj (set LQH_MESHES)")
     for name, nv, nf, secs in PAPER_TABLE1:
         if quick and name != "Woody":
             continue
@@ -145,7 +142,7 @@ def default_workloads(quick=False, meshes=(), mesh_names=None):
 
 
 def _read(path):
-    from .mesh import read_mesh
+    from lqh.core.mesh import read_mesh
     m = read_mesh(path)
     return m.V, m.F
 
@@ -313,7 +310,7 @@ def run_bench(workloads, quick=False, progress=sys.stderr, osqp_limit=OSQP_LIMIT
         budget = 1.5 if quick else 4.0
     rows, notes = [], []
     skipped = {"osqp": [], "clarabel": [], "large": []}
-    from .solvers.local import warm_up
+    from lqh.solvers.local import warm_up
     warm_up()                      # load (or compile) the solver kernels before anything is timed
     for wl in workloads:
         V, F = wl.load()
@@ -565,7 +562,7 @@ def plot(result, path):
     """Time against #V, log-log, one line per solver, for the ~1k-support rows (not 1/4); written atomically."""
     check_plot_available()
     from matplotlib.figure import Figure
-    from .atomic import atomic_open
+    from lqh.core.atomic import atomic_open
 
     rows = sorted((r for r in result["rows"] if r["run"] != "1/4"), key=lambda r: r["n_vertices"])
     series = [("local cold", "local_cold_s", "o-"), ("local warm", "local_warm_s", "s-"),
@@ -599,8 +596,8 @@ def plot(result, path):
 def cmd_bench(args):
     """The ``lqh bench`` command: read the meshes first (a bad file fails before any work), run, print."""
     import json
-    from .atomic import check_output_path
-    from .mesh import read_mesh
+    from lqh.core.atomic import check_output_path
+    from lqh.core.mesh import read_mesh
 
     if args.plot:
         check_plot_available()

@@ -43,7 +43,7 @@ mismatch that is mostly one translation gets one wide band instead of three.
 Examples
 --------
 >>> import lqh
->>> body, head = lqh.shapes.merge_demo_pair()
+>>> body, head = lqh.core.shapes.merge_demo_pair()
 >>> out, rep = lqh.merge(head, body)
 >>> rep.edge_manifold, rep.boundary_loops, rep.seam_max_gap, rep.seam_mode
 (True, 0, 0.0, 'strip')
@@ -59,8 +59,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .errors import InputError, MeshError, SolverError
-from .mesh import Mesh, read_mesh, validate_mesh
+from lqh.errors import InputError, MeshError, SolverError
+from lqh.core.mesh import Mesh, read_mesh, validate_mesh
 
 __all__ = ["merge", "MergeReport", "boundary_loops", "match_loops", "LoopMatch", "loop_lam_for_radius",
            "correction_field", "triangle_quality", "edge_manifold", "FIELDS", "ALIGNS",
@@ -481,7 +481,7 @@ def correction_field(V, F, C, D, field="localized", lam=None, *, frame="principa
         The axes of the three scalar localized problems: the principal axes
         of D (rotation equivariant, the default) or the coordinate axes (the
         paper). Ignored by the harmonic field, which is linear.
-    E : lqh.energy.Energy, optional
+    E : lqh.core.energy.Energy, optional
         A prebuilt harmonic energy of the mesh.
     tol : float
         Relative KKT tolerance of each localized solve.
@@ -495,8 +495,8 @@ def correction_field(V, F, C, D, field="localized", lam=None, *, frame="principa
         ``status``, ``kkt_residual`` (largest over the coordinates),
         ``support`` (vertices with a non-zero correction), ``seconds``.
     """
-    from .energy import build_energy
-    from .fields import GlobalField, LocalizedField
+    from lqh.core.energy import build_energy
+    from lqh.core.fields import GlobalField, LocalizedField
 
     if frame not in ("principal", "xyz"):
         raise InputError(f"frame must be principal or xyz; got {frame!r}")
@@ -838,7 +838,7 @@ def merge(source, target, field="localized", lam=None, radius=None, source_loop=
     if field == "harmonic" and (lam is not None or radius is not None):
         raise InputError("the harmonic field takes no lam or radius")
     if lam is not None:
-        from .fields import check_lam
+        from lqh.core.fields import check_lam
         lam = check_lam(lam)
     if radius is not None and not (np.isfinite(radius) and radius > 0):
         raise InputError(f"radius must be positive and finite, got {radius}")
@@ -872,7 +872,7 @@ def merge(source, target, field="localized", lam=None, radius=None, source_loop=
     rigid_angle = float(np.degrees(np.arccos(np.clip((np.trace(match.R) - 1) / 2, -1, 1))))
     H = Vs @ match.R.T + match.t if align == "rigid" else Vs.copy()   # the source before correction
 
-    from .energy import build_energy
+    from lqh.core.energy import build_energy
     E = build_energy(H, Fs, "harmonic", "consistent")   # cotangent weights: rigid-invariant
     min_q_in = float(min(triangle_quality(Vs, Fs).min(), triangle_quality(Vt, Ft).min()))
 

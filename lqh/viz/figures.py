@@ -1,9 +1,9 @@
 """The paper's figures, computed with the library and rendered headlessly to PNG.
 
-``lqh figures --out DIR`` (:mod:`lqh.cmd_figures`) calls :func:`render_figures`.
+``lqh figures --out DIR`` (:mod:`lqh.cli.figures`) calls :func:`render_figures`.
 Every figure is computed first (numbers only, :func:`compute`), then each
 panel is drawn by polyscope on the EGL backend and the panels are tiled with
-numpy, with labels in a small bitmap font (:mod:`lqh._font`). Next to the
+numpy, with labels in a small bitmap font (:mod:`lqh.viz._font`). Next to the
 PNGs go ``captions.json`` (the facts of every panel: mesh, energy,
 discretization, mode, lam, support size, status) and ``README.md`` (the same
 as prose).
@@ -28,8 +28,10 @@ The figures:
 ``fig6``  an icosphere pulled at one vertex for four values of lam, in the
           paper discretization and in the consistent one.
 
-Figures 2, 3 and 5 use meshes from ``../shared/meshes``; without them they
-fall back to generated shapes and say so in their caption.
+Figures 2, 3 and 5 use real meshes (woody.obj, bunny.off, camelhead.off) from
+the folder given as ``meshes`` (``lqh figures --meshes DIR``, or
+``$LQH_MESHES``); without them they fall back to generated shapes and say so
+in their caption.
 """
 from __future__ import annotations
 
@@ -42,14 +44,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ._font import LINE, draw_text, text_width
-from .errors import InputError, LqhError
+from lqh.viz._font import LINE, draw_text, text_width
+from lqh.core.demo import demo_mesh_path, reference_meshes
+from lqh.errors import InputError, LqhError
 
 log = logging.getLogger(__name__)
 
 FIGURES = ("fig1", "fig2", "fig3", "fig4", "fig5", "fig6")
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
-ASSETS = Path(__file__).resolve().parent.parent / "assets"
+# The folder of real meshes the figures use (woody, bunny, camelhead): render_figures(meshes=...),
+# else $LQH_MESHES; generated stand-ins replace what is not there, and the captions say so.
+_MESHES = {"folder": None}
 
 ZERO_GREY = np.array([0.80, 0.80, 0.80])
 MESH_GREY = np.array([0.80, 0.80, 0.80])
@@ -177,7 +181,7 @@ class Renderer:
         ps.set_front_dir("z_front")
         self._count = 0
         import tempfile
-        from .appstate import write_png
+        from lqh.app.state import write_png
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / f"{CMAP}.png"
             write_png(path, cmap_image())
@@ -299,7 +303,7 @@ def lam_txt(lam):
 
 
 def _boundary_curve(V, F):
-    from .merge import boundary_loops
+    from lqh.merge.merging import boundary_loops
     nodes, edges = [], []
     off = 0
     for lp in boundary_loops(F, V):
@@ -318,8 +322,14 @@ def _xyz(V):
 
 
 def _shared(name):
-    p = SHARED / name
-    return p if p.exists() else None
+    folder = reference_meshes(_MESHES["folder"])
+    p = folder / name if folder else None
+    return p if p is not None and p.exists() else None
+
+
+def _missing(name):
+    folder = reference_meshes(_MESHES["folder"])
+    return f"{folder / name} not found" if folder else f"{name} not given (--meshes DIR or LQH_MESHES)"
 
 
 # -- Fig. 1 -------------------------------------------------------------------
@@ -327,8 +337,8 @@ FIG1_LAM = 30.0
 
 
 def fig1():
-    from .fields import LocalizedField, biharmonic_field, harmonic_field
-    from .shapes import bar
+    from lqh.core.fields import LocalizedField, biharmonic_field, harmonic_field
+    from lqh.core.shapes import bar
 
     V, F = bar(81, 9)
     n = len(V)
@@ -388,19 +398,19 @@ def fig1():
 # -- Fig. 2 -------------------------------------------------------------------
 def _planar_shape():
     """Woody from ../shared/meshes, or a generated rectangle when it is absent."""
-    from .mesh import read_mesh
-    from .shapes import grid
+    from lqh.core.mesh import read_mesh
+    from lqh.core.shapes import grid
 
     p = _shared("woody.obj")
     if p is not None:
         m = read_mesh(p)
         return "woody.obj", m.V, m.F, None
     V, F = grid(41, 21, 4.0, 2.0)
-    return "generated 4 x 2 grid", V, F, f"{SHARED / 'woody.obj'} not found: a generated grid stands in for Woody"
+    return "generated 4 x 2 grid", V, F, f"{_missing('woody.obj')}: a generated grid stands in for Woody"
 
 
 def fig2():
-    from .deform import Deformer
+    from lqh.deform.deformer import Deformer
 
     name, V, F, note = _planar_shape()
     V2 = np.ascontiguousarray(V[:, :2])
@@ -458,8 +468,8 @@ def fig2():
 
 # -- Fig. 3 -------------------------------------------------------------------
 def fig3():
-    from .deform import Deformer, rotation_matrix
-    from .mesh import read_mesh
+    from lqh.deform.deformer import Deformer, rotation_matrix
+    from lqh.core.mesh import read_mesh
 
     p = _shared("bunny.off")
     note = None
@@ -468,10 +478,10 @@ def fig3():
         name, V, F = "bunny.off", m.V, m.F
         view = View(fov=20, margin=0.03)
     else:
-        from .shapes import blob
+        from lqh.core.shapes import blob
         V, F = blob(4)
-        name = "generated blob (lqh.shapes.blob(4))"
-        note = f"{SHARED / 'bunny.off'} not found: a generated blob stands in for the bunny"
+        name = "generated blob (lqh.core.shapes.blob(4))"
+        note = f"{_missing('bunny.off')}: a generated blob stands in for the bunny"
         view = View(fov=20, margin=0.03)
     n = len(V)
     top = int(np.argmax(V[:, 1]))
@@ -519,7 +529,7 @@ def fig3():
 
 # -- Figs. 4 and 5: merging ------------------------------------------------------
 def _merge_figure(name, title, source, target, src_name, tgt_name, view, note=None, size=(480, 520)):
-    from .merge import merge
+    from lqh.merge.merging import merge
 
     Vs, Fs = source
     Vt, Ft = target
@@ -561,9 +571,9 @@ def _merge_figure(name, title, source, target, src_name, tgt_name, view, note=No
 
 
 def fig4():
-    from .mesh import read_mesh
+    from lqh.core.mesh import read_mesh
 
-    body, head = read_mesh(ASSETS / "merge_body.obj"), read_mesh(ASSETS / "merge_head.obj")
+    body, head = read_mesh(demo_mesh_path("merge_body.obj")), read_mesh(demo_mesh_path("merge_head.obj"))
     view = View(turn=turn_to((0, 1, 0), (0, 0, 1)), fov=20, margin=0.03)
     fig = _merge_figure("fig4", "Fig. 4  merging a head onto a body: harmonic against localized correction",
                         (head.V, head.F), (body.V, body.F), "merge_head.obj", "merge_body.obj", view)
@@ -575,8 +585,8 @@ def fig4():
 
 
 def fig5():
-    from .mesh import read_mesh
-    from .shapes import loop_partner, revolution_surface
+    from lqh.core.mesh import read_mesh
+    from lqh.core.shapes import loop_partner, revolution_surface
 
     p = _shared("camelhead.off")
     note = None
@@ -589,7 +599,7 @@ def fig5():
         t = np.linspace(0, np.pi / 2, 200)
         src = revolution_surface(np.cos(t), np.sin(t), 48, pole_at_start=True)
         src_name = "generated hemisphere"
-        note = f"{SHARED / 'camelhead.off'} not found: a generated open hemisphere stands in for the camel head"
+        note = f"{_missing('camelhead.off')}: a generated open hemisphere stands in for the camel head"
         turn = turn_to((-1.0, 0.3, -0.35), (0, 0, 1))
     tgt = loop_partner(*src)
     view = View(turn=turn, fov=20, margin=0.03)
@@ -604,8 +614,8 @@ FIG6_PULL = 0.3
 
 
 def fig6():
-    from .deform import Deformer
-    from .shapes import icosphere
+    from lqh.deform.deformer import Deformer
+    from lqh.core.shapes import icosphere
 
     V, F = icosphere(3)
     n = len(V)
@@ -798,7 +808,7 @@ def _readme(facts):
     return "\n".join(lines)
 
 
-def render_figures(out, only=None, progress=_progress):
+def render_figures(out, only=None, progress=_progress, meshes=None):
     """Compute and render the figures into the folder ``out``; returns the facts written to ``captions.json``.
 
     Parameters
@@ -806,9 +816,11 @@ def render_figures(out, only=None, progress=_progress):
     out : path of the output folder (created if its parent exists).
     only : names among :data:`FIGURES` (default: all of them).
     progress : callable taking one line of progress text (default: stderr).
+    meshes : folder of the real meshes figures 2, 3 and 5 use (default ``$LQH_MESHES``).
     """
-    from .appstate import write_png
-    from .atomic import atomic_open
+    _MESHES["folder"] = meshes
+    from lqh.app.state import write_png
+    from lqh.core.atomic import atomic_open
 
     out = check_out_dir(out)
     names = list(FIGURES) if not only else list(dict.fromkeys(only))

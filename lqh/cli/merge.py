@@ -1,6 +1,6 @@
 """``lqh merge``: join a source mesh onto a target mesh along open boundaries.
 
-Registered by :mod:`lqh.cli` through ``_COMMAND_MODULES``. Errors a user can
+Registered by :mod:`lqh.cli.main` through ``_COMMAND_MODULES``. Errors a user can
 fix print one line and exit with status 2 before anything is written.
 """
 from __future__ import annotations
@@ -9,7 +9,7 @@ import json
 import sys
 from pathlib import Path
 
-from .errors import InputError
+from lqh.errors import InputError
 
 _JSON_KEYS_FIRST = ("source_vertices", "target_vertices", "output_vertices", "output_faces", "seam_max_gap",
                     "edge_manifold", "boundary_loops", "moved_source_vertices", "max_correction", "field", "lam",
@@ -45,9 +45,9 @@ def add_parser(sub):
 
 
 def cmd_merge(args):
-    from .atomic import check_output_path
-    from .merge import merge
-    from .mesh import SUPPORTED_EXTENSIONS, read_mesh, write_mesh
+    from lqh.core.atomic import check_output_path
+    from lqh.merge.merging import merge
+    from lqh.core.mesh import SUPPORTED_EXTENSIONS, read_mesh, write_mesh
 
     check_output_path(args.output, inputs=(args.source, args.target))
     ext = Path(args.output).suffix.lower()

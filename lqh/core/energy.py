@@ -25,9 +25,9 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from .errors import InputError
-from .mesh import check_memory, validate_mesh
-from .operators import cotangent_laplacian, laplacian_and_mass, mass_matrix
+from lqh.errors import InputError
+from lqh.core.mesh import check_memory, validate_mesh
+from lqh.core.operators import cotangent_laplacian, laplacian_and_mass, mass_matrix
 
 ENERGIES = ("harmonic", "biharmonic")
 DISCRETIZATIONS = ("consistent", "paper")
@@ -89,7 +89,7 @@ def build_energy(V, F, energy="biharmonic", discretization="consistent", L=None,
     Raises
     ------
     MeshError
-        If the arrays fail :func:`lqh.mesh.validate_mesh` (non-finite
+        If the arrays fail :func:`lqh.core.mesh.validate_mesh` (non-finite
         coordinates, bad indices, zero-area, repeated or duplicate faces,
         non-manifold edges: the same checks as :func:`lqh.read_mesh`), or if
         the estimated set-up memory (:func:`setup_bytes`) exceeds the memory

@@ -254,7 +254,7 @@ def loop_partner(V, F, loop=0, count_ratio=0.75, rings=4, scale=1.04, gap=0.02):
     -------
     V, F : the partner mesh.
     """
-    from .merge import _arc_params, _at_params, _outward, boundary_loops, match_loops
+    from lqh.merge.merging import _arc_params, _at_params, _outward, boundary_loops, match_loops
 
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)

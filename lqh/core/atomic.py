@@ -10,7 +10,7 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-from .errors import InputError
+from lqh.errors import InputError
 
 
 def check_output_path(path, inputs=()):
@@ -40,7 +40,7 @@ def atomic_open(path, mode="wb"):
     p = check_output_path(path)
     fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".tmp")
     try:
-        from .mesh import _umask
+        from lqh.core.mesh import _umask
         os.chmod(tmp, 0o666 & ~_umask())        # the permissions a plain open() would give
         with os.fdopen(fd, mode) as fh:
             yield fh

@@ -29,11 +29,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .energy import DISCRETIZATIONS, ENERGIES, build_energy, check_choice, kkt_residual, objective
-from .errors import InputError, LqhError, SolverError
-from .mesh import validate_mesh
-from .solvers import BACKENDS, make_backend
-from .solvers.base import Problem, splu_spd
+from lqh.core.energy import DISCRETIZATIONS, ENERGIES, build_energy, check_choice, kkt_residual, objective
+from lqh.errors import InputError, LqhError, SolverError
+from lqh.core.mesh import validate_mesh
+from lqh.solvers import BACKENDS, make_backend
+from lqh.solvers.base import Problem, splu_spd
 
 #: Seconds the whole-mesh OSQP fallback may take before it reports what it has.
 FALLBACK_TIME_LIMIT = 60.0
@@ -169,7 +169,7 @@ class LocalizedField:
     V : (n,3) or (n,2) float array
     F : (m,3) int array
     energy : {"biharmonic", "harmonic"}
-    discretization : {"consistent", "paper"}; see :mod:`lqh.energy`.
+    discretization : {"consistent", "paper"}; see :mod:`lqh.core.energy`.
     solver : {"auto", "local", "osqp", "clarabel"}
     """
 
@@ -246,7 +246,7 @@ class LocalizedField:
 
         if status != "solved" and name in ("auto", "local"):
             if "osqp_fallback" not in self._backends:
-                from .solvers.osqp_backend import OSQPBackend
+                from lqh.solvers.osqp_backend import OSQPBackend
                 self._backends["osqp_fallback"] = OSQPBackend(time_limit=FALLBACK_TIME_LIMIT)   # never hang
             fb = self._guarded(self._backends["osqp_fallback"], prob)
             if fb.status == "solved" and not self._residual(prob, fb) <= prob.tol:
@@ -277,7 +277,7 @@ class LocalizedField:
         status, not a traceback: the caller falls back or reports it. A
         "failed" field holds the constraint values and zeros elsewhere.
         """
-        from .solvers.base import Outcome
+        from lqh.solvers.base import Outcome
         try:
             out = backend.solve(prob)
         except LqhError:

@@ -12,7 +12,7 @@
 * Plain mouse actions keep polyscope's camera controls.
 
 Solves run off the UI thread, in a solver process
-(:class:`lqh.appstate.SolverProcess`, whose worker thread takes the newest
+(:class:`lqh.app.state.SolverProcess`, whose worker thread takes the newest
 request): polyscope's frame loop holds the GIL, so a solver thread in this
 process would run only in the gaps between frames. Results are applied on
 the main thread, and the UI never waits on a solve. If a solve fails or misses its tolerance the last
@@ -34,9 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .appstate import (ASSETS, DEFAULT_MESH, DISCRETIZATIONS, ENERGIES, MODES, SOLVERS, Params, Session, SolverProcess,
+from lqh.app.state import (DEFAULT_MESH, DISCRETIZATIONS, ENERGIES, MODES, SOLVERS, Params, Session, SolverProcess,
                        SolverWorker, merge_both, run_in_process, write_png)
-from .errors import InputError, LqhError
+from lqh.core.demo import demo_mesh_path
+from lqh.errors import InputError, LqhError
 
 ACTIONS = {
     "load": "path of a mesh to open",
@@ -117,7 +118,8 @@ class App:
         self._wanted = 0                    # id of the newest request submitted
         self._applied = 0                   # id of the newest reply applied
         self.frame_times = []
-        self.merge_paths = {"source": str(ASSETS / "merge_head.obj"), "target": str(ASSETS / "merge_body.obj")}
+        self.merge_paths = {"source": str(demo_mesh_path("merge_head.obj")),
+                            "target": str(demo_mesh_path("merge_body.obj"))}
         self.merge_results = {}             # field -> (mesh, report, |correction| per output vertex)
         self.merge_field = "localized"
         self.merge_view = False
@@ -132,9 +134,9 @@ class App:
 
     # -- mesh and structures ------------------------------------------
     def _load_cmap(self):
-        """Blue-to-red over (0, max], light grey where the displacement is exactly zero (lqh.figures)."""
+        """Blue-to-red over (0, max], light grey where the displacement is exactly zero (lqh.viz.figures)."""
         import tempfile
-        from .figures import CMAP, cmap_image
+        from lqh.viz.figures import CMAP, cmap_image
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / f"{CMAP}.png"
             write_png(path, cmap_image())
@@ -143,7 +145,7 @@ class App:
     def _scalar(self, structure, name, mag, islands=None):
         """The colormap of ``mag``; ``islands`` (still vertices inside the region) take its lowest
         colour rather than the grey of "did not move", which there reads as white specks."""
-        from .figures import CMAP, CMAP_RANGE, field_values
+        from lqh.viz.figures import CMAP, CMAP_RANGE, field_values
         top = float(mag.max()) if mag.size and mag.max() > 0 else 1.0
         values = field_values(mag, top)
         if islands is not None and len(islands):
@@ -293,7 +295,7 @@ class App:
 
     def load_mesh(self, path, wait=False):
         """Read and set up a mesh in the background; a bad file keeps the current mesh."""
-        from .mesh import read_mesh
+        from lqh.core.mesh import read_mesh
         t, box = run_in_process(read_mesh, str(path), name="lqh-load")
         self.loading = (t, box, str(path))
         self.notice = f"loading {path} ..."
@@ -314,7 +316,7 @@ class App:
         self.ps.reset_camera_to_home_view()
 
     def export(self, path):
-        from .mesh import write_mesh
+        from lqh.core.mesh import write_mesh
         V = self.V_shown
         if self.session.mesh.planar:
             V = V.copy()
@@ -329,7 +331,7 @@ class App:
         data = Session.read(path)
         if data["mesh"] and (self.session.mesh.path is None or
                              os.path.abspath(self.session.mesh.path) != data["mesh"]):
-            from .mesh import read_mesh
+            from lqh.core.mesh import read_mesh
             if not os.path.exists(data["mesh"]):
                 raise InputError(f"{path} refers to {data['mesh']}, which no longer exists")
             mesh = read_mesh(data["mesh"])
@@ -786,7 +788,7 @@ class App:
             self.show_merge(arg is not False, None if arg is False else arg)
             self.tick()
         elif kind == "gizmo":
-            from .deform import rotation_matrix
+            from lqh.deform.deformer import rotation_matrix
             self.use_gizmo = True
             self.sync_gizmo()
             if self._gizmo is None:
@@ -877,9 +879,9 @@ def check_script(actions, where="script", n_vertices=2 ** 62):
 
 def _parser():
     p = argparse.ArgumentParser(prog="lqh-app", description="Interactive localized deformation (polyscope).")
-    p.add_argument("mesh", nargs="?", help=f"triangle mesh to open (default {DEFAULT_MESH.name})")
+    p.add_argument("mesh", nargs="?", help=f"triangle mesh to open (default: the generated {DEFAULT_MESH})")
     p.add_argument("--headless", action="store_true", help="render off-screen (EGL), for scripts and screenshots")
-    p.add_argument("--script", metavar="ACTIONS.json", help="run these actions (see lqh.app.ACTIONS), then exit")
+    p.add_argument("--script", metavar="ACTIONS.json", help="run these actions (see lqh.app.viewer.ACTIONS), then exit")
     p.add_argument("--screenshot", metavar="OUT.png", help="capture the final view")
     p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), default=None, help="window size in pixels")
     p.add_argument("--session", metavar="SESSION.json", help="open a saved session")
@@ -909,7 +911,7 @@ def main(argv=None):
 
 
 def _main(args):
-    from .mesh import read_mesh
+    from lqh.core.mesh import read_mesh
     actions = None
     if args.script:
         try:
@@ -923,19 +925,14 @@ def _main(args):
         if not args.headless:
             raise InputError("--script runs only with --headless")
     if args.screenshot:
-        from .atomic import check_output_path
+        from lqh.core.atomic import check_output_path
         check_output_path(args.screenshot)
     if args.size is not None and (min(args.size) < 16 or max(args.size) > 8192):
         raise InputError(f"--size must be between 16 and 8192 pixels, got {args.size[0]} {args.size[1]}")
     if not args.headless and not _has_display():
         raise InputError("no display found (DISPLAY is not set); use --headless with --script and --screenshot, "
                          "or run under a desktop session or Xvfb")
-    if args.mesh or DEFAULT_MESH.exists():
-        mesh = read_mesh(args.mesh if args.mesh else DEFAULT_MESH)
-    else:                                   # installed without the repository's assets/: the same shape
-        from .mesh import Mesh
-        from .shapes import blob
-        mesh = Mesh(*blob())
+    mesh = read_mesh(args.mesh if args.mesh else demo_mesh_path(DEFAULT_MESH))
 
     import polyscope as ps
     ps.set_use_prefs_file(False)
@@ -956,7 +953,7 @@ def _main(args):
     ps.set_up_dir("y_up")
     out = (lambda d: print(json.dumps(d), flush=True)) if args.headless else None
     app = App(mesh, headless=args.headless, out=out)
-    from .appstate import Autosave
+    from lqh.app.state import Autosave
     app.autosave = Autosave.start()
     if app.autosave.offer and out:
         out({"event": "restore_available", "session": app.autosave.offer})

@@ -1,6 +1,6 @@
 """Scale check: a 1M-vertex mesh through the library and the CLI, with time and peak memory.
 
-``python -m lqh.scale_check [--mesh heightfield|grid|sphere] [--n 1000] [--support 2000] [--json]``
+``python -m benchmarks.scale_check [--mesh heightfield|grid|sphere] [--n 1000] [--support 2000] [--json]``
 
 Steps, each timed, with the process's peak resident memory after it
 (``resource.getrusage(...).ru_maxrss``, which only grows):
@@ -44,7 +44,7 @@ def peak_rss(children=False):
 
 
 def make_mesh(kind="heightfield", n=1000):
-    from . import shapes
+    from lqh.core import shapes
     if kind == "sphere":
         return shapes.icosphere(8)
     V, F = shapes.grid(n, n)
@@ -62,8 +62,8 @@ def lam_for_support(mesh, E, handle, target, value):
     biharmonic energy) on the scalar field with the drag length as its
     handle value: the experiment's choice of lam, not part of the timed work.
     """
-    from .fields import LocalizedField
-    from .solvers.local import lam_for_radius
+    from lqh.core.fields import LocalizedField
+    from lqh.solvers.local import lam_for_radius
     radius = np.sqrt(target * E.m[handle] / np.pi)
     lam = lam_for_radius(E, handle, value, radius)
     field = LocalizedField(mesh.V, mesh.F, E=E)
@@ -119,7 +119,7 @@ def run(kind="heightfield", n=1000, support=2000, cli=True, folder=None, log=Non
         result["library_peak_bytes"] = peak_rss()
         if cli:
             out = os.path.join(tmp, "out.ply")
-            cmd = [sys.executable, "-m", "lqh.cli", "deform", path, "--handle", str(handle), "--offset",
+            cmd = [sys.executable, "-m", "lqh", "deform", path, "--handle", str(handle), "--offset",
                    *map(repr, off.tolist()), "--lam", repr(lam), "-o", out, "--json"]
             t0 = time.perf_counter()
             p = subprocess.run(cmd, capture_output=True, text=True)
@@ -168,7 +168,7 @@ def format_table(res):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m lqh.scale_check", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.scale_check", description=__doc__.split("\n\n")[0])
     p.add_argument("--mesh", choices=["heightfield", "grid", "sphere"], default="heightfield")
     p.add_argument("--n", type=int, default=1000, help="grid side (heightfield, grid): n*n vertices")
     p.add_argument("--support", type=int, default=2000, help="wanted support size of the deform")

@@ -17,7 +17,8 @@ import sys
 
 import numpy as np
 
-from .errors import InputError, LqhError
+from lqh.cli import deform as cli_deform, figures as cli_figures, merge as cli_merge
+from lqh.errors import InputError, LqhError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -46,10 +47,10 @@ def _add_field(sub):
 
 
 def cmd_field(args):
-    from .atomic import check_output_path, save_npy
-    from .energy import build_energy
-    from .fields import GlobalField, LocalizedField, check_lam
-    from .mesh import read_mesh
+    from lqh.core.atomic import check_output_path, save_npy
+    from lqh.core.energy import build_energy
+    from lqh.core.fields import GlobalField, LocalizedField, check_lam
+    from lqh.core.mesh import read_mesh
     import time
 
     if args.output:
@@ -103,15 +104,15 @@ def _add_bench(sub):
     p.add_argument("--json", action="store_true", help="print one JSON object (rows and notes) instead of the table")
     p.add_argument("--plot", metavar="OUT.png", help="plot time against #V, log-log (needs matplotlib)")
     p.add_argument("--deform", action="store_true",
-                   help="instead: warm drag steps of each deformation mode (python -m lqh.deform_bench)")
+                   help="instead: warm drag steps of each deformation mode (lqh bench --deform)")
     p.add_argument("--warm", action="store_true",
                    help="also time an interactive drag (20 warm solves at +2%% each) per workload")
 
     def cmd_bench(args):
         if args.deform:
-            from .deform_bench import main as deform_main
+            from lqh.bench.deform import main as deform_main
             return deform_main(list(args.meshes) + (["--json"] if args.json else []))
-        from .bench import cmd_bench as run
+        from lqh.bench.solver import cmd_bench as run
         return run(args)
 
     p.set_defaults(func=cmd_bench)
@@ -119,17 +120,15 @@ def _add_bench(sub):
 
 # Subcommands that live in their own modules: each has ``add_parser(sub)``,
 # which registers the parser and sets ``func``.
-_COMMAND_MODULES = ("cmd_deform", "cmd_merge", "cmd_figures")
+_COMMAND_MODULES = (cli_deform, cli_merge, cli_figures)
 
 
 def build_parser():
-    import importlib
-
     parser = _Parser(prog="lqh", description="Localized quasi-(bi)harmonic fields: fields, deformation, merging.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _add_field(sub)
-    for name in _COMMAND_MODULES:
-        importlib.import_module(f"lqh.{name}").add_parser(sub)
+    for module in _COMMAND_MODULES:
+        module.add_parser(sub)
     _add_bench(sub)
     return parser
 
@@ -137,7 +136,7 @@ def build_parser():
 def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
-    from .solvers import kernels
+    from lqh.solvers import kernels
     # a one-shot command: numba's start-up (~1.5 s) costs more than it saves over a solve or two
     impl = "numba" if args.command == "bench" else "numpy"
     try:

@@ -1,0 +1,1 @@
+"""The ``lqh`` command line: ``field``, ``deform``, ``merge``, ``figures`` and ``bench``."""

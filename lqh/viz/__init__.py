@@ -1,0 +1,1 @@
+"""Pictures: the displacement colormap and the paper's figures."""
