@@ -23,7 +23,8 @@ from pathlib import Path
 
 from lqh.core.mesh import read_mesh
 from lqh.merge.merging import merge
-from lqh.core.shapes import loop_partner, merge_demo_pair
+from lqh.core.shapes import merge_demo_pair
+from lqh.merge.merging import loop_partner
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "meshes"
 

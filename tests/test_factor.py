@@ -7,14 +7,14 @@ import scipy.sparse.linalg as sla
 import lqh
 from lqh.core.energy import build_energy
 from lqh.solvers.base import CholeskyFactor, factor_spd
-from lqh.solvers.local import _submatrix, posmap
+from lqh.solvers.local import principal_submatrix, posmap
 
 
 def support_system(k=3, n=400):
     V, F = lqh.icosphere(k)
     E = build_energy(V, F)
     S = np.arange(n, dtype=np.int64)
-    A, _ = _submatrix(E.Q, S, posmap(len(V)))
+    A, _ = principal_submatrix(E.Q, S, posmap(len(V)))
     return A
 
 

@@ -10,7 +10,8 @@ import lqh
 from lqh.cli.main import main
 from lqh.errors import InputError
 from lqh.merge.merging import boundary_loops, loop_lam_for_radius, match_loops, triangle_quality
-from lqh.core.shapes import loop_partner, merge_demo_pair, revolution_surface
+from lqh.core.shapes import merge_demo_pair, revolution_surface
+from lqh.merge.merging import loop_partner
 from conftest import shared_mesh
 from merge_protocol import CUTS, Case, rotation
 

@@ -40,8 +40,8 @@ def atomic_open(path, mode="wb"):
     p = check_output_path(path)
     fd, tmp = tempfile.mkstemp(dir=p.parent if str(p.parent) else ".", prefix=f".{p.name}.", suffix=".tmp")
     try:
-        from lqh.core.mesh import _umask
-        os.chmod(tmp, 0o666 & ~_umask())        # the permissions a plain open() would give
+        from lqh.core.mesh import current_umask
+        os.chmod(tmp, 0o666 & ~current_umask())        # the permissions a plain open() would give
         with os.fdopen(fd, mode) as fh:
             yield fh
             fh.flush()

@@ -83,7 +83,8 @@ class FieldResult:
         return self.status in ("solved", "solved_fallback")
 
 
-def _as_index_array(name, idx, n):
+def as_index_array(name, idx, n):
+    """``idx`` as a 1-D int64 array of distinct vertex indices in ``[0, n)``, or an InputError naming ``name``."""
     a = np.atleast_1d(np.asarray(idx))
     if a.ndim != 1:
         raise InputError(f"{name} must be a flat list of vertex indices, got shape {a.shape}")
@@ -115,7 +116,7 @@ def _as_values(name, vals, count, default):
 
 def constraints(n, referenced, handles, values, fixed=None, fixed_values=None):
     """Validate and merge handles and fixed vertices into ``(C, p)``."""
-    H = _as_index_array("handles", handles, n)
+    H = as_index_array("handles", handles, n)
     if H.size == 0:
         raise InputError("at least one handle vertex is needed")
     P = _as_values("values", values, H.size, 1.0)
@@ -124,7 +125,7 @@ def constraints(n, referenced, handles, values, fixed=None, fixed_values=None):
         if fixed_values is not None and len(np.atleast_1d(fixed_values)):
             raise InputError("fixed_values given without fixed vertices")
     else:
-        Fx = _as_index_array("fixed", fixed, n)
+        Fx = as_index_array("fixed", fixed, n)
     Pf = _as_values("fixed_values", fixed_values, Fx.size, 0.0)
     both = np.intersect1d(H, Fx)
     if both.size:

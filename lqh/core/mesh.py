@@ -1774,7 +1774,7 @@ def _stl_chunks(V, F):
 _WRITERS = {".obj": _obj_chunks, ".off": _off_chunks, ".ply": _ply_chunks, ".stl": _stl_chunks}
 
 
-def _umask() -> int:
+def current_umask() -> int:
     try:
         with open("/proc/self/status") as fh:
             for line in fh:
@@ -1838,7 +1838,7 @@ def write_mesh(path, V, F) -> None:
     try:
         mode = os.stat(target).st_mode & 0o7777
     except OSError:
-        mode = 0o666 & ~_umask()
+        mode = 0o666 & ~current_umask()
     tmp = None
     try:
         with tempfile.NamedTemporaryFile(dir=folder, prefix="." + os.path.basename(target) + ".",

@@ -56,7 +56,7 @@ import numpy as np
 from lqh.core.energy import DISCRETIZATIONS, ENERGIES, build_energy, check_choice
 from lqh.errors import InputError
 from lqh.core.mesh import validate_mesh
-from lqh.core.fields import (GlobalField, LocalizedField, _as_index_array, check_lam, check_positive, constraints,
+from lqh.core.fields import (GlobalField, LocalizedField, as_index_array, check_lam, check_positive, constraints,
                      free_vertices)
 from lqh.solvers import BACKENDS
 from lqh.solvers.group import GroupSolver
@@ -230,13 +230,13 @@ class Deformer:
         elif len(groups) and np.isscalar(groups[0]):
             groups = [groups]                       # one group given as a flat list
         n = len(self.V)
-        gs = [_as_index_array(f"handle group {k}", g, n) for k, g in enumerate(groups)]
+        gs = [as_index_array(f"handle group {k}", g, n) for k, g in enumerate(groups)]
         if not gs or sum(len(g) for g in gs) == 0:
             raise InputError("at least one handle vertex is needed")
         for k, g in enumerate(gs):
             if len(g) == 0:
                 raise InputError(f"handle group {k} is empty")
-        _as_index_array("handles", np.concatenate(gs), n)      # no vertex in two groups
+        as_index_array("handles", np.concatenate(gs), n)      # no vertex in two groups
         self.groups = gs
         self.offsets = np.zeros((len(gs), self.dim))
         self.rotations = [None] * len(gs)
@@ -246,7 +246,7 @@ class Deformer:
 
     def set_fixed(self, fixed):
         """Vertices held still (used by every mode; ``global`` needs them to be local)."""
-        self.fixed = _as_index_array("fixed", [] if fixed is None else fixed, len(self.V))
+        self.fixed = as_index_array("fixed", [] if fixed is None else fixed, len(self.V))
         return self
 
     def move(self, group, offset=None, rotation=None):

@@ -63,7 +63,7 @@ from lqh.errors import InputError, MeshError, SolverError
 from lqh.core.mesh import Mesh, read_mesh, validate_mesh
 
 __all__ = ["merge", "MergeReport", "boundary_loops", "match_loops", "LoopMatch", "loop_lam_for_radius",
-           "correction_field", "triangle_quality", "edge_manifold", "FIELDS", "ALIGNS",
+           "correction_field", "loop_partner", "triangle_quality", "edge_manifold", "FIELDS", "ALIGNS",
            "DEFAULT_MAX_DISTANCE", "DEFAULT_RADIUS_FRACTION"]
 
 log = logging.getLogger(__name__)
@@ -993,3 +993,59 @@ def _strip_flips(V, F, first_strip):
     touches = (a >= first_strip) | (b >= first_strip)
     strip_bad = np.unique(np.concatenate([a[bad & touches], b[bad & touches]]))
     return int(np.sum(strip_bad >= first_strip))
+
+
+def loop_partner(V, F, loop=0, count_ratio=0.75, rings=4, scale=1.04, gap=0.02):
+    """A closed tube that fits, roughly, onto a boundary loop of an open mesh.
+
+    Merging tests and benchmarks need a target for a source that comes
+    without one (a face scan, a hemisphere). The tube starts from the loop
+    resampled at ``round(count_ratio * k)`` uniform arc-length points (so
+    the vertex counts differ), scaled by ``scale`` about the loop's centroid
+    and set off by ``gap`` loop lengths along the source's outward tangent
+    direction (so there is a real mismatch to correct). It then runs
+    ``rings`` rings outward and is closed by a fan, so the only open
+    boundary is the loop that meets the source. Its faces are oriented so
+    that the merged mesh is oriented like the source.
+
+    Parameters
+    ----------
+    V : (n, 3) float, F : (m, 3) int
+        The open source mesh.
+    loop : int
+        Which boundary loop, in the order of :func:`boundary_loops`.
+
+    Returns
+    -------
+    V, F : the partner mesh.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    lp = boundary_loops(F, V)[loop]
+    P = V[lp]
+    s, length = _arc_params(P)
+    k = max(3, int(round(count_ratio * len(lp))))
+    t = (np.arange(k) + 0.37) / k
+    ring, seg, frac = _at_params(P, s, t)
+    out = _outward(V, F, lp)
+    o = (1 - frac)[:, None] * out[seg] + frac[:, None] * out[(seg + 1) % len(lp)]
+    mean = o.mean(axis=0)
+    o = o + mean
+    o /= np.maximum(np.linalg.norm(o, axis=1, keepdims=True), 1e-300)
+    c = ring.mean(axis=0)
+    ring0 = c + scale * (ring - c) + gap * length * o
+    h = length / k
+    Vp = np.vstack([ring0 + j * h * o for j in range(rings + 1)])
+    i = np.arange(k)
+    faces = []
+    for j in range(rings):
+        a, b = j * k + i, j * k + (i + 1) % k
+        faces += [np.stack([a, b, b + k], 1), np.stack([a, b + k, a + k], 1)]
+    pole = len(Vp)
+    Vp = np.vstack([Vp, ring0.mean(axis=0) + (rings + 0.5) * h * o.mean(axis=0)])
+    last = rings * k
+    faces.append(np.stack([last + i, last + (i + 1) % k, np.full(k, pole)], 1))
+    Fp = np.concatenate(faces).astype(np.int64)
+    if match_loops(P, Vp[:k]).same_direction:   # glued faces must run opposite ways along the seam
+        Fp = Fp[:, ::-1].copy()
+    return Vp, Fp

@@ -51,7 +51,7 @@ import scipy.sparse as sp
 from lqh.solvers.kernels import K
 from lqh.solvers.base import factor_spd, splu_spd
 from lqh.solvers._kernels_np import _gather, _positions
-from lqh.solvers.local import _submatrix, posmap
+from lqh.solvers.local import principal_submatrix, posmap
 
 __all__ = ["GroupOutcome", "GroupSolver", "group_kkt_residual", "group_objective"]
 
@@ -139,7 +139,7 @@ def _pcg(A, M, b, x, rtol, maxiter):
 def _blocks(Q, S, C, P, pm):
     """``(Q_SS, Q_SC P)`` for sorted ``S``, by gathering rows (scipy's fancy indexing of the
     whole-mesh matrix cost 16% of a rotation drag step). ``Q_SS`` is CSR in S's numbering."""
-    QSS, _ = _submatrix(Q, S, pm)
+    QSS, _ = principal_submatrix(Q, S, pm)
     r, c, v = _gather(Q.indptr, Q.indices, Q.data, S)
     order = np.argsort(C, kind="stable")
     pos = _positions(C[order], c)

@@ -53,7 +53,7 @@ from lqh.solvers.kernels import K
 _EMPTY = np.zeros(0, dtype=np.int64)
 
 
-class _Abort(Exception):
+class PathAborted(Exception):
     """The path cannot be followed one event at a time from here (too long, or a singular
     border): the batched path goes on from the last optimum reached."""
 
@@ -297,7 +297,7 @@ class ExactPath:
             try:
                 self.Hbuf[:k, :k] = np.linalg.inv(self.base.M[np.ix_(J, J)])
             except np.linalg.LinAlgError:
-                raise _Abort("a singular Schur block") from None
+                raise PathAborted("a singular Schur block") from None
         self._since_fresh = 0
 
     # ----- watched rows --------------------------------------------------------------
@@ -412,7 +412,7 @@ class ExactPath:
             if ev is None:
                 break
             if self.events >= self.max_events:
-                raise _Abort("too many events")
+                raise PathAborted("too many events")
             stop = self.bk.should_stop
             if stop is not None and self.events % 16 == 0 and stop():
                 from lqh.errors import Cancelled
@@ -435,7 +435,7 @@ class ExactPath:
                 rj = (-self.qc[i, 0] - 0.5 * self.wW[i] * sg * self.lam0,
                       -self.qc[i, 1] - 0.5 * self.wW[i] * sg * self.dlam)
             if self._update(0, i, sg, col, rj):
-                raise _Abort("a singular border")    # (cancellation: the support system is singular)
+                raise PathAborted("a singular border")    # (cancellation: the support system is singular)
             self._since_fresh += 1
             if self._since_fresh >= self.refresh:
                 self._fresh_inverse()

@@ -79,7 +79,7 @@ from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs
 from lqh.solvers._kernels_np import _gather, _positions   # the index-set helpers both kernel versions share
 from lqh.solvers.kernels import K
 from lqh.solvers.base import CholeskyFactor, Outcome, factor_spd
-from lqh.solvers.homotopy import ExactPath, _Abort
+from lqh.solvers.homotopy import ExactPath, PathAborted
 
 # Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh.
 # Measured on the unit sphere (method.md §2 data: lam 4.7e4, p 0.3 gives a
@@ -182,7 +182,7 @@ def _dilate(Q, seeds, rings, pm):
     return K.dilate(Q.indptr, Q.indices, np.unique(seeds).astype(np.int64), rings, pm)
 
 
-def _submatrix(Q, S, pm):
+def principal_submatrix(Q, S, pm):
     """``Q[S][:, S]`` for sorted ``S``, as CSR in S's numbering, and a core mask.
 
     ``core[i]`` is True when row ``S[i]`` of ``Q`` has all its entries inside S.
@@ -216,7 +216,7 @@ class _Window:
 
     def __init__(self, Q, W, is_free, w, pm):
         self.W = W
-        self.Q, self.core = _submatrix(Q, W, pm)
+        self.Q, self.core = principal_submatrix(Q, W, pm)
         self.diag = self.Q.diagonal()
         self.free = is_free[W]
         self.w = w[W]
@@ -506,11 +506,11 @@ class LocalBackend:
                         ep.restart(prob, start)      # on from the last exact path's end
                     else:
                         ep = ExactPath(self, prob, start, nzC)
-                except _Abort:
+                except PathAborted:
                     continue                         # (a singular border) on in batches
                 try:
                     S, s = ep.run()
-                except _Abort:
+                except PathAborted:
                     # on from where it stopped, in batches
                     S, s, x = ep.state_now()
                     t = t + ep.t * (1 - t)
@@ -965,7 +965,7 @@ class _Base:
     def __init__(self, Q, B, pm, many_solves=False):
         self.B = B
         self.nb = len(B)
-        A, _ = _submatrix(Q, B, pm)
+        A, _ = principal_submatrix(Q, B, pm)
         # Q is exactly symmetric: the transpose is A, already CSC
         self.lu = factor_spd(A.T, many_solves)
         self.ncol = 0

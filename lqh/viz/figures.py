@@ -397,7 +397,7 @@ def fig1():
 
 # -- Fig. 2 -------------------------------------------------------------------
 def _planar_shape():
-    """Woody from ../shared/meshes, or a generated rectangle when it is absent."""
+    """Woody from the reference meshes (--meshes or $LQH_MESHES), or a generated rectangle when it is absent."""
     from lqh.core.mesh import read_mesh
     from lqh.core.shapes import grid
 
@@ -586,7 +586,8 @@ def fig4():
 
 def fig5():
     from lqh.core.mesh import read_mesh
-    from lqh.core.shapes import loop_partner, revolution_surface
+    from lqh.core.shapes import revolution_surface
+    from lqh.merge.merging import loop_partner
 
     p = _shared("camelhead.off")
     note = None
