@@ -22,7 +22,7 @@ def add_parser(sub):
         "merge", help="merge a source mesh onto a target along open boundary loops",
         description="Match a boundary loop of SOURCE to one of TARGET, correct SOURCE with a harmonic or "
                     "localized quasi-harmonic field so its loop meets the target's, and write ONE stitched "
-                    "mesh (target vertices first and unchanged). See method.md §3.")
+                    "mesh (target vertices first and unchanged). See docs/method.md §7.")
     p.add_argument("source", help="mesh to correct and attach (.obj .off .ply .stl)")
     p.add_argument("target", help="mesh attached to; never moved")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="merged mesh (.obj .off .ply .stl)")

@@ -1,4 +1,4 @@
-"""The quadratic forms and l1 weights of method.md §2, and the KKT certificate.
+"""The quadratic forms and l1 weights of docs/method.md §2, and the KKT certificate.
 
 Every localized field minimises ``E(u) = u^T Q u + lam * sum_i w_i |u_i|``
 subject to ``u_C = p``. This module builds ``Q`` and ``w`` for the four
@@ -154,7 +154,7 @@ def objective(Q, w, lam, u):
 
 
 def kkt_violation(g, u, lamw):
-    """Per-vertex relative KKT violation (see method.md), for free vertices.
+    """Per-vertex relative KKT violation (docs/method.md §3), for free vertices.
 
     g : gradient 2 Q u on those vertices, u : values, lamw : lam * w_i > 0.
     """

@@ -6,7 +6,7 @@ Two kinds of object, both "set up once, solve many times":
   (``L M^-1 L u = 0``, or ``L^T L u = 0`` in the ``paper`` discretization)
   field with Dirichlet constraints. The free block is factored once per
   constraint set; any number of right-hand sides then costs a solve each.
-* :class:`LocalizedField` – the l1-regularised QP of method.md §2,
+* :class:`LocalizedField` – the l1-regularised QP of docs/method.md §2,
   ``min u^T Q u + lam sum w_i |u_i|  s.t.  u_C = p``, warm-started across
   consecutive solves.
 
@@ -55,7 +55,7 @@ class FieldResult:
     ----------
     u : (n,) float64 field; exactly zero outside the support.
     support : (s,) int64 indices with ``u != 0`` (handles included when their value is non-zero).
-    objective : float, the method.md energy ``u^T Q u + lam sum w |u|``.
+    objective : float, the docs/method.md §2 energy ``u^T Q u + lam sum w |u|``.
     kkt_residual : float, relative KKT residual of the whole-mesh problem.
     iterations, factorizations : solver work.
     seconds : wall time of the solve.

@@ -1,4 +1,4 @@
-"""Handle-based deformation with localized fields (paper §5.2, method.md §3).
+"""Handle-based deformation with localized fields (paper §5.2, docs/method.md §6).
 
 The user moves groups of handle vertices; the displacement ``U`` (one row
 per vertex) is a localized field with the handle displacements as boundary
@@ -31,7 +31,7 @@ Modes
 
 Units. In the ``consistent`` discretization the energy lives on the mesh
 scaled to unit area, so displacements are divided by ``sqrt(A)`` before the
-solve (method.md §2) and ``lam`` means the same on any scaling or remeshing
+solve (docs/method.md §2) and ``lam`` means the same on any scaling or remeshing
 of the shape. ``radius`` is a fraction of the bounding-box diagonal, or an
 absolute length with ``absolute=True``; it sets ``lam`` so that the largest
 distance from the handle centroid to a moved vertex is ``radius`` (within

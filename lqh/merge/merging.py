@@ -1,7 +1,7 @@
 """Poisson-style mesh merging with a localized correction field (paper §5.2).
 
 A *source* mesh S with an open boundary loop is joined to a *target* mesh at
-one of the target's boundary loops (method.md §3):
+one of the target's boundary loops (docs/method.md §7):
 
 1. **Correspondence.** Each loop is parameterised by normalised arc length.
    The best direction and cyclic shift are found by an FFT over all shifts of

@@ -15,7 +15,7 @@ The KKT certificate, with ``g = 2 Q U`` (rows) and ``lw_i = lam w_i``:
 * ``U_i == 0``: ``||g_i|| <= lw_i``  (block soft-thresholding keeps it at 0).
 
 The relative residual is the largest violation over free vertices divided by
-``lw_i``, the same measure as the scalar certificate of method.md. As in
+``lw_i``, the same measure as the scalar certificate of docs/method.md §3. As in
 the scalar case, ``g_i`` is zero beyond two rings of the support, so the
 certificate is computed exactly on the support's neighbourhood.
 
@@ -50,7 +50,7 @@ import scipy.sparse as sp
 
 from lqh.solvers.kernels import K
 from lqh.solvers.base import factor_spd, splu_spd
-from lqh.solvers._kernels_np import _gather, _positions
+from lqh.solvers._kernels_np import gather, positions
 from lqh.solvers.local import principal_submatrix, posmap
 
 __all__ = ["GroupOutcome", "GroupSolver", "group_kkt_residual", "group_objective"]
@@ -140,9 +140,9 @@ def _blocks(Q, S, C, P, pm):
     """``(Q_SS, Q_SC P)`` for sorted ``S``, by gathering rows (scipy's fancy indexing of the
     whole-mesh matrix cost 16% of a rotation drag step). ``Q_SS`` is CSR in S's numbering."""
     QSS, _ = principal_submatrix(Q, S, pm)
-    r, c, v = _gather(Q.indptr, Q.indices, Q.data, S)
+    r, c, v = gather(Q.indptr, Q.indices, Q.data, S)
     order = np.argsort(C, kind="stable")
-    pos = _positions(C[order], c)
+    pos = positions(C[order], c)
     hit = pos >= 0
     B = np.zeros((len(S), P.shape[1]))
     np.add.at(B, r[hit], v[hit, None] * P[order[pos[hit]]])

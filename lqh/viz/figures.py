@@ -372,7 +372,7 @@ def fig1():
             facts["negative_x_range"] = [float(x[neg].min()), float(x[neg].max())]
         panels.append(Panel(label, detail, [Mesh3(V, F, values=field_values(res.u, 1.0), edges=0.6, flat=True),
                                             Points(V[right], HANDLE_RED, 0.004)], facts))
-    # the paper's own energy at lam = 1, for the caption (method.md §5)
+    # the paper's own energy at lam = 1, for the caption (docs/method.md §8)
     paper = {}
     for energy in ("harmonic", "biharmonic"):
         r1 = LocalizedField(V, F, energy, "paper").solve(right, 1.0, lam=1.0)
@@ -386,7 +386,7 @@ def fig1():
                f"quasi-biharmonic one (x ≥ {panels[3].facts['support_starts_at_x']:.1f}). λ = {FIG1_LAM:g} was "
                "chosen for this picture so that both regions reach well into the bar: with the paper's own "
                f"discretization (Eq. 7 as printed) at λ = 1 the supports are x ≥ {ph[0]:.2f} ({ph[1]} vertices) "
-               f"and x ≥ {pb[0]:.2f} ({pb[1]} vertices), a ring or two of this grid (method.md §5).")
+               f"and x ≥ {pb[0]:.2f} ({pb[1]} vertices), a ring or two of this grid (docs/method.md §8).")
     fig = Figure("fig1", "Fig. 1  harmonic, biharmonic and localized quasi-(bi)harmonic fields", caption, panels,
                  cols=1, size=(1100, 150), view=View(fov=10, margin=0.03), legend="u", vmax=1.0)
     fig.negative = negative
