@@ -1,4 +1,5 @@
-"""The compiled (numba) solver kernels against their numpy versions, and the choice between them."""
+"""The compiled (numba) solver kernels against their numpy versions, against plain numpy/scipy computations
+of the same things, and the choice between them."""
 import os
 import subprocess
 import sys
@@ -172,7 +173,7 @@ def test_both_implementations_solve_the_same_fields_and_certify():
             kernels.use(name)
             results[name] = solve_sequence()
     finally:
-        kernels.use("numba")
+        kernels.use("numpy")
     (E, a), (_, b) = results["numpy"], results["numba"]
     for (ra, lam), (rb, _) in zip(a, b):
         assert ra.status == rb.status == "solved"
@@ -203,11 +204,11 @@ def test_importing_lqh_and_one_shot_commands_do_not_load_numba(tmp_path):
     toks = p.stdout.split()                     # the command prints its summary in between
     assert toks[0] == "False" and toks[-2:] == ["0", "False"]
     assert out.exists()
-    # the library's default, and LQH_JIT=0 overriding it
+    # the library's default (numpy: no second of loading on a first solve), and LQH_JIT=1 overriding it
     code = ("import sys, lqh; V, F = lqh.icosphere(2); lqh.LocalizedField(V, F).solve([0], [1.0], 300.0);"
             "print('numba' in sys.modules)")
-    assert run(code).stdout.split() == ["True"]
-    assert run(code, {"LQH_JIT": "0"}).stdout.split() == ["False"]
+    assert run(code).stdout.split() == ["False"]
+    assert run(code, {"LQH_JIT": "1"}).stdout.split() == ["True"]
 
 
 @pytest.mark.skipif("LQH_JIT" in os.environ, reason="LQH_JIT overrides the choice")
@@ -221,10 +222,29 @@ def test_the_cli_choice_does_not_outlive_the_command(tmp_path, monkeypatch):
         seen.append(name)
         real(name)
     monkeypatch.setattr(kernels, "use", spy)
-    assert kernels.chosen() == "numba"
-    assert main(["deform", "assets/blob.obj", "--handle", "0", "--offset", "0.05", "0", "0",
-                 "-o", str(tmp_path / "o.obj")]) == 0
-    assert seen == ["numpy", "numba"] and kernels.chosen() == "numba"
+    kernels.use("numba")                         # a long-lived process that chose the compiled kernels
+    try:
+        assert main(["deform", "assets/blob.obj", "--handle", "0", "--offset", "0.05", "0", "0",
+                     "-o", str(tmp_path / "o.obj")]) == 0
+        assert seen == ["numba", "numpy", "numba"] and kernels.chosen() == "numba"
+    finally:
+        kernels.use("numpy")
+
+
+def test_compile_in_background_serves_numpy_until_the_compiled_kernels_are_ready():
+    """The app's solver process: numpy at once (no wait for numba), the compiled kernels once a child has
+    filled the cache and a thread has loaded them; a solve meanwhile is certified either way."""
+    code = ("import sys, threading, lqh; from lqh.solvers import kernels;"
+            "ready = threading.Event(); t = kernels.compile_in_background(lambda impl: ready.set());"
+            "print(kernels.chosen(), 'numba' in sys.modules);"
+            "V, F = lqh.icosphere(3); r = lqh.LocalizedField(V, F).solve([0], [1.0], 300.0); print(r.status);"
+            "t.join(600); print(ready.is_set(), kernels.chosen());"
+            "r = lqh.LocalizedField(V, F).solve([0], [1.0], 300.0); print(r.status)")
+    p = run(code)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["numpy", "False", "solved", "True", "numba", "solved"], p.stdout
+    p = run(code, {"LQH_JIT": "0"})            # the user's choice stands: no compile, no switch
+    assert p.stdout.split() == ["numpy", "False", "solved", "True", "numpy", "solved"], p.stdout
 
 
 @pytest.mark.parametrize("seed", range(6))

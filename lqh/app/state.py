@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from lqh.errors import Cancelled, InputError, LqhError
-from lqh.solvers import local as local_solver
+from lqh.solvers import kernels
 
 DEFAULT_MESH = "blob.obj"          # a demo mesh (lqh.core.demo), generated into the cache when absent
 MODES = ("grouped", "paper", "field", "global")
@@ -483,10 +483,7 @@ class SolverWorker:
             self._deformer(Params())
         except Exception:                      # a bad mesh shows its error at the first solve instead
             pass
-        try:
-            local_solver.warm_up()             # compiles the solver's kernels on a first run (a few s)
-        except Exception:                      # pragma: no cover - the first solve compiles them instead
-            pass
+        kernels.compile_in_background()        # numpy kernels serve until the compiled ones are ready
         self.setting_up = False
         self._emit("ready")
         while True:

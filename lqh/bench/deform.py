@@ -140,8 +140,8 @@ def main(argv=None):
     import lqh
     from lqh.core.demo import reference_meshes
     from lqh.core.shapes import blob
-    from lqh.solvers.local import warm_up
-    warm_up()                      # load (or compile) the solver kernels before anything is timed
+    from lqh.solvers.kernels import load_compiled
+    load_compiled()                # load (or compile) the compiled kernels before anything is timed
     work = []
     for path in args.meshes:
         m = lqh.read_mesh(path)

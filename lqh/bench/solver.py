@@ -310,8 +310,8 @@ def run_bench(workloads, quick=False, progress=sys.stderr, osqp_limit=OSQP_LIMIT
         budget = 1.5 if quick else 4.0
     rows, notes = [], []
     skipped = {"osqp": [], "clarabel": [], "large": []}
-    from lqh.solvers.local import warm_up
-    warm_up()                      # load (or compile) the solver kernels before anything is timed
+    from lqh.solvers.kernels import load_compiled
+    load_compiled()                # load (or compile) the compiled kernels before anything is timed
     for wl in workloads:
         V, F = wl.load()
         V = np.asarray(V, dtype=np.float64)

@@ -16,7 +16,7 @@ from lqh.solvers import _exact_apply
 exact_update = _exact_apply.exact_update
 
 
-def _positions(keys, items):
+def positions(keys, items):
     """Position of each of ``items`` in the sorted array ``keys`` (-1 when absent)."""
     if len(keys) == 0:
         return np.full(len(items), -1, dtype=np.int64)
@@ -26,16 +26,16 @@ def _positions(keys, items):
 
 
 def locate(W, core, S):
-    pos = _positions(W, S)
+    pos = positions(W, S)
     return pos, bool(np.all(pos >= 0) and np.all(core[pos]))
 
 
 def positions_sorted(keys, items):
-    return _positions(keys, items)
+    return positions(keys, items)
 
 
 def split_sets(B, S):
-    pos = _positions(B, S)
+    pos = positions(B, S)
     hit = pos >= 0
     present = np.zeros(len(B), dtype=bool)
     present[pos[hit]] = True
@@ -43,7 +43,7 @@ def split_sets(B, S):
 
 
 def columns_of(keys, cols, items):
-    pos = _positions(keys, items)
+    pos = positions(keys, items)
     return np.where(pos >= 0, cols[pos] if len(keys) else -1, -1).astype(np.int64)
 
 
@@ -134,7 +134,7 @@ def merge_signed(S, s, keep, flip, Wn, sn):
     return out[order], so[order]
 
 
-def _gather(indptr, indices, data, idx):
+def gather(indptr, indices, data, idx):
     """Rows ``idx`` of a CSR matrix as (row position, column (int64), value) triples."""
     starts = indptr[idx].astype(np.int64)
     lens = indptr[idx + 1] - starts
@@ -146,7 +146,7 @@ def _gather(indptr, indices, data, idx):
 
 def submatrix(indptr, indices, data, S, posmap):
     m = len(S)
-    r, c, v = _gather(indptr, indices, data, S)
+    r, c, v = gather(indptr, indices, data, S)
     posmap[S] = np.arange(m)
     lc = posmap[c]
     posmap[S] = -1
@@ -162,9 +162,9 @@ def dilate(indptr, indices, seeds, rings, posmap):
     cur = np.unique(seeds).astype(np.int64)
     front = cur
     for _ in range(rings):
-        _, nb, _ = _gather(indptr, indices, None, front)
+        _, nb, _ = gather(indptr, indices, None, front)
         nb = np.unique(nb)
-        front = nb[_positions(cur, nb) < 0]
+        front = nb[positions(cur, nb) < 0]
         if not front.size:
             break
         cur = np.union1d(cur, front)
@@ -178,9 +178,9 @@ def bfs_region(indptr, indices, handles, nearest, free):
     front = visited
     region, labels = [], []
     while front.size:
-        _, nb, _ = _gather(indptr, indices, None, front)
+        _, nb, _ = gather(indptr, indices, None, front)
         nb = np.unique(nb)
-        nb = nb[free[nb] & (_positions(visited, nb) < 0)]
+        nb = nb[free[nb] & (positions(visited, nb) < 0)]
         if not nb.size:
             break
         near, lab = nearest(nb)

@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lqh.solvers._kernels_np import _gather, _positions
+from lqh.solvers._kernels_np import gather, positions
 from lqh.solvers.kernels import K
 
 _EMPTY = np.zeros(0, dtype=np.int64)
@@ -85,7 +85,7 @@ class ExactPath:
         w = bk._wvec
         self.wW = win.w
         self.C, self.nzC = C, nzC
-        cpos = _positions(win.W, C)
+        cpos = positions(win.W, C)
         B, nb = base.B, base.nb
         posS, A, D = K.split_sets(B, S)          # position in B of each S vertex, S - B, B - S
         self.sB = np.zeros(nb)                   # the signs r_B is formed with
@@ -98,7 +98,7 @@ class ExactPath:
         self.sW = np.zeros(m)
         self.sW[Sl] = s
         self.bposW = np.full(m, -1, dtype=np.int64)      # window row -> position in B
-        bw = _positions(win.W, B)
+        bw = positions(win.W, B)
         self.bposW[bw[bw >= 0]] = np.flatnonzero(bw >= 0)
         # border columns J (cache columns); top = r_J - K_J^T z, the Schur block's right-hand sides
         colA = base._columns(Q, A, True, base._column_of(A))
@@ -111,7 +111,7 @@ class ExactPath:
         self.J[:nj] = J
         self.rJ = np.zeros((cap, 2))
         self.arow = np.full(cap, -1, dtype=np.int64)      # J position -> window row of an added vertex
-        self.arow[:len(A)] = _positions(win.W, A)
+        self.arow[:len(A)] = positions(win.W, A)
         self.Hbuf = np.zeros((cap, cap))
         self.colpos = np.full(max(base.max_columns, base.ncol) + 1, -1, dtype=np.int64)   # column -> in J
         self.colpos[J] = np.arange(nj)
@@ -123,9 +123,9 @@ class ExactPath:
         self._buffers(m, len(win.Q.data), cap)
         self.regrown = 0
         self._path_rhs()
-        r, c, _ = _gather(win.Q.indptr, win.Q.indices, None, Sl)
+        r, c, _ = gather(win.Q.indptr, win.Q.indices, None, Sl)
         # off-support rows next to the support or to a non-zero constraint (g moves with p too)
-        nbr = np.unique(np.concatenate([c, _gather(win.Q.indptr, win.Q.indices, None, cpos[cpos >= 0])[1]]))
+        nbr = np.unique(np.concatenate([c, gather(win.Q.indptr, win.Q.indices, None, cpos[cpos >= 0])[1]]))
         self._watch_off(nbr[~self.inS[nbr] & win.free[nbr]])
         # rows at a sign interface inside the support (a sign changes only through zero, and
         # then the neighbours of that row are watched as neighbours of an off-support row)
@@ -214,8 +214,8 @@ class ExactPath:
         B, nb = base.B, base.nb
         self.qc = self._window_qc()[0]
         # r on B (its Q_BC p part from the rows of C: Q is symmetric)
-        rc, cc, vc = _gather(Q.indptr, Q.indices, Q.data, self.C.astype(np.int64))
-        pb = _positions(B, cc)
+        rc, cc, vc = gather(Q.indptr, Q.indices, Q.data, self.C.astype(np.int64))
+        pb = positions(B, cc)
         hit = pb >= 0
         qb0 = np.bincount(pb[hit], weights=vc[hit] * self.p0[rc[hit]], minlength=nb)
         qbd = np.bincount(pb[hit], weights=vc[hit] * self.dp[rc[hit]], minlength=nb)
@@ -241,7 +241,7 @@ class ExactPath:
         """``Q_WC p`` at both ends of the path, window-local, and the constraints' window positions."""
         win = self.win
         m = len(win.W)
-        cpos = _positions(win.W, self.C)
+        cpos = positions(win.W, self.C)
         inw = cpos >= 0
         u0, du = np.zeros(m), np.zeros(m)
         u0[cpos[inw]] = self.p0[inw]
@@ -259,7 +259,7 @@ class ExactPath:
         win = bk._new_window(np.concatenate([old.W[keep], self.nzC, [v]]).astype(np.int64))
         W = win.W
         m = len(W)
-        pos = _positions(W, old.W)
+        pos = positions(W, old.W)
         ok = pos >= 0
 
         def carry(a, fill):
@@ -269,7 +269,7 @@ class ExactPath:
         self.inS, self.sW = carry(self.inS, False), carry(self.sW, 0.0)
         self.wt, self.ot = carry(self.wt, False), carry(self.ot, False)
         self.bposW = np.full(m, -1, dtype=np.int64)
-        bw = _positions(W, self.base.B)
+        bw = positions(W, self.base.B)
         self.bposW[bw[bw >= 0]] = np.flatnonzero(bw >= 0)
         nw, no = self.cnt[1], self.cnt[2]
         wrows, orows = pos[self.wbuf[:nw]], pos[self.obuf[:no]]
@@ -283,7 +283,7 @@ class ExactPath:
         self._buffers(m, len(win.Q.data), len(self.J))
         self.wbuf[:nw], self.ZWb[:nw], self.zWb[:nw] = wrows, ZW, zW
         self.obuf[:no] = orows
-        gr, gc, gv = _gather(win.Q.indptr, win.Q.indices, win.Q.data, orows)
+        gr, gc, gv = gather(win.Q.indptr, win.Q.indices, win.Q.data, orows)
         self.grb[:len(gr)], self.gcb[:len(gr)], self.gvb[:len(gr)] = gr, gc, gv
         self.cnt[3] = len(gr)
         self._XW = np.zeros((m, 2))

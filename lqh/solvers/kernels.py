@@ -1,23 +1,32 @@
-"""Which implementation of the solver kernels a process uses: compiled (numba) or numpy.
+"""Which implementation of the solver kernels a process uses: numpy or compiled (numba).
 
 ``K`` stands for the chosen module. Its functions are looked up on first
-use, so importing lqh does not import numba.
+use, so importing lqh does not import numba. Both implementations compute
+the same bits (tests/test_kernels.py).
 
-* Compiled (the default): a warm drag step ~20-25% faster, but the first use
-  in a process costs ~1.5 s (importing numba, loading the cached kernels;
-  compiling them, ~15 s on this machine, once per machine). The app pays it on its solver
-  thread at start-up.
-* numpy: no start-up cost. The one-shot ``lqh field|deform|merge|figures``
-  commands choose it, since they exit after a solve or two.
+* numpy (the default): no start-up cost. The one-shot ``lqh field|deform|
+  merge|figures`` commands and library code use it unless they ask.
+* Compiled: the exact path's per-event update (:mod:`lqh.solvers._exact_apply`)
+  is a Python loop that numba turns into machine code, so warm drags whose
+  events are followed one at a time are many times faster (the horse's leg,
+  README "Kernels"); other steps gain 10-20%. Its price is compiling, once
+  per machine, and loading numba and the cached kernels in every process.
+  :func:`compile_in_background` pays both off the critical path: the
+  process serves with numpy until the compiled kernels are ready, then
+  switches. The app's solver process does this; ``lqh bench`` loads them
+  before it times anything (:func:`load_compiled`).
 
-The environment variable ``LQH_JIT`` (1 compiled, 0 numpy) overrides both.
+The environment variable ``LQH_JIT`` (1 compiled, 0 numpy) overrides every choice.
 """
 from __future__ import annotations
 
 import contextlib
 import os
+import subprocess
+import sys
+import threading
 
-_DEFAULT = ["numba"]
+_DEFAULT = ["numpy"]
 
 
 def use(name):
@@ -62,3 +71,48 @@ class _Kernels:
 
 
 K = _Kernels()
+
+
+def load_compiled():
+    """Compile the numba kernels (the first time on a machine) or load them from numba's disk cache,
+    now, and use them in this process from here on."""
+    from lqh.solvers import _kernels
+    _kernels.warm_up()
+    use("numba")
+
+
+_COMPILE = ("import sys; from lqh.solvers import _kernels; _kernels.warm_up()")
+
+
+def compile_in_background(done=None):
+    """Keep serving with the numpy kernels; switch this process to the compiled ones once they are ready.
+
+    A child process at low priority compiles them into numba's disk cache (a
+    few seconds to load it when it is already there, ~15 s to fill it the
+    first time on a machine), so the compile holds neither this process's
+    GIL nor its core's first claim. Then a daemon thread loads them here and
+    switches. Solves meanwhile run on numpy; switching in the middle of one
+    is harmless, since both compute the same bits. If numba is missing or
+    the compile fails, the process simply stays on numpy. ``done`` (optional)
+    is called with the implementation in use at the end. Returns the thread.
+    """
+    def run():
+        impl = chosen()
+        if os.environ.get("LQH_JIT", "").strip() in ("0", "1"):
+            pass                                    # the user chose; nothing to switch
+        else:
+            try:
+                nice = getattr(os, "nice", None)
+                p = subprocess.run([sys.executable, "-c", _COMPILE], capture_output=True, timeout=600,
+                                   preexec_fn=(lambda: nice(10)) if nice else None)
+                if p.returncode == 0:
+                    load_compiled()
+                    impl = "numba"
+            except Exception:                       # no numba, no subprocess, a failed compile: stay on numpy
+                pass
+        if done is not None:
+            done(impl)
+
+    t = threading.Thread(target=run, name="lqh-kernels", daemon=True)
+    t.start()
+    return t

@@ -1,6 +1,6 @@
 """The exact local solver: an active-set method whose cost follows the support.
 
-Why it can be local (method.md §2): ``(Q u)_i`` vanishes beyond two rings of
+Why it can be local (docs/method.md §4): ``(Q u)_i`` vanishes beyond two rings of
 the support (one ring for ``L``), so the KKT conditions of the *whole-mesh*
 problem need checking only on the support's neighbourhood. Every operation
 here works in a *window* ``W``: the support and the non-zero constraints
@@ -17,7 +17,7 @@ semismooth Newton method for the l1 problem (Griesse and Lorenz 2008):
 
 1. Guess a support ``S`` with signs ``s``: the previous solve's when warm,
    otherwise a geodesic disk around the handles whose radius comes from the
-   scaling law of method.md §2 (``r ~ (|p|/lam)^(1/4)`` biharmonic,
+   scaling law of docs/method.md §2 (``r ~ (|p|/lam)^(1/4)`` biharmonic,
    ``(|p|/lam)^(1/2)`` harmonic), shrunk so that the guess under-shoots.
 2. Solve the stationarity system on it exactly,
    ``Q_SS u_S = -Q_SC p - lam/2 * w_S * s``.
@@ -76,13 +76,13 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs
 
-from lqh.solvers._kernels_np import _gather, _positions   # the index-set helpers both kernel versions share
+from lqh.solvers._kernels_np import gather, positions   # the index-set helpers both kernel versions share
 from lqh.solvers.kernels import K
 from lqh.solvers.base import CholeskyFactor, Outcome, factor_spd
 from lqh.solvers.homotopy import ExactPath, PathAborted
 
 # Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh.
-# Measured on the unit sphere (method.md §2 data: lam 4.7e4, p 0.3 gives a
+# Measured on the unit sphere (docs/method.md §2 data: lam 4.7e4, p 0.3 gives a
 # 0.185 geodesic radius biharmonic; lam 300 gives 0.038 harmonic).
 _RADIUS_LAW = {"biharmonic": (3.7, 4.0), "harmonic": (1.2, 2.0)}
 
@@ -114,21 +114,6 @@ def lam_for_radius(E, handle, p, radius):
     lam_c = np.abs(p) * (K * np.sqrt(E.area) / radius) ** k
     return float(lam_c / _consistent_lam_factor(E, handles)[0])
 
-
-def warm_up():
-    """Compile the solver's kernels, or load them from numba's disk cache, with a few small solves.
-
-    The first compilation on a machine takes a few seconds; the app runs this
-    on its solver thread at start-up so that the first drag does not wait.
-    """
-    from lqh.core.fields import LocalizedField
-    from lqh.core.shapes import icosphere
-    K.warm_up()
-    V, F = icosphere(2)
-    field = LocalizedField(V, F)
-    for p, lam in ((1.0, 300.0), (1.05, 300.0), (1.05, 30.0)):     # cold, warm path, cold again
-        field.solve([0], [p], lam)
-    field.solve([0, 7], [1.0, -0.5], 300.0, fixed=[40])
 
 
 # ----- BLAS threads ------------------------------------------------------------------
@@ -163,7 +148,7 @@ _EMPTY = np.zeros(0, dtype=np.int64)
 def _merge(sorted_set, few):
     """``np.union1d(sorted_set, few)`` for a sorted unique set and a few more items, in O(len(set))."""
     extra = np.unique(few)
-    extra = extra[_positions(sorted_set, extra) < 0]
+    extra = extra[positions(sorted_set, extra) < 0]
     if not extra.size:
         return sorted_set
     return np.insert(sorted_set, np.searchsorted(sorted_set, extra), extra)
@@ -231,7 +216,7 @@ def _apply_events(S, s, verts, signs):
     if not len(verts):
         return S, s
     gone = verts[signs == 0]
-    keep = _positions(np.sort(gone), S) < 0 if len(gone) else np.ones(len(S), dtype=bool)
+    keep = positions(np.sort(gone), S) < 0 if len(gone) else np.ones(len(S), dtype=bool)
     add = signs != 0
     S2 = np.concatenate([S[keep], verts[add]])
     s2 = np.concatenate([s[keep], signs[add]])
@@ -592,7 +577,7 @@ class LocalBackend:
         win = self._window(S, nzC)
         C = prob.C
         m = len(win.W)
-        cpos = _positions(win.W, C)
+        cpos = positions(win.W, C)
         inw = cpos >= 0
         u0, u1 = np.zeros(m), np.zeros(m)
         u0[cpos[inw]] = p[inw]
@@ -750,7 +735,7 @@ class LocalBackend:
         """The window of ``S`` and what a (p, lam) iterate on it needs: (window, u on the constraints,
         ``Q_WC p``, ``lam w``, the constraints' l1 term, S's window positions)."""
         win = self._window(S, nzC)
-        cpos = _positions(win.W, C)
+        cpos = positions(win.W, C)
         inw = cpos >= 0
         uC = np.zeros(len(win.W))
         uC[cpos[inw]] = p[inw]
@@ -801,7 +786,7 @@ class LocalBackend:
         """
         S0, x0s = x_safe
         x0 = np.zeros(len(S))
-        pos = _positions(S, S0)
+        pos = positions(S, S0)
         x0[pos[pos >= 0]] = x0s[pos >= 0]
         d = x_new - x0
         m = len(win.W)
@@ -996,13 +981,13 @@ class _Base:
     def _add_columns(self, Q, verts, add):
         k, nb, n0 = len(verts), self.nb, self.ncol
         if add:
-            r, c, v = _gather(Q.indptr, Q.indices, Q.data, verts)
-            pos = _positions(self.B, c)
+            r, c, v = gather(Q.indptr, Q.indices, Q.data, verts)
+            pos = positions(self.B, c)
             hit = pos >= 0
             rows, cols, vals = pos[hit], r[hit], v[hit]
         else:
             r = c = v = None
-            rows, cols, vals = _positions(self.B, verts), np.arange(k), np.ones(k)
+            rows, cols, vals = positions(self.B, verts), np.arange(k), np.ones(k)
         Knew = np.zeros((nb, k), order="F")
         Knew[rows, cols] = vals
         Znew = self.lu.solve(Knew)
@@ -1035,7 +1020,7 @@ class _Base:
             ids = self.vid[ad]
             order = np.argsort(ids)
             ids, ad = ids[order], ad[order]
-            pc = _positions(ids, c)
+            pc = positions(ids, c)
             ok = pc >= 0
             ci, cj = n0 + r[ok], ad[pc[ok]]
             M[ci, cj] += v[ok]
