@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as sla
 
 from lqh.solvers.kernels import K
 from lqh.solvers.base import factor_spd, splu_spd
@@ -111,29 +112,12 @@ def _hessian(QSS, c, Nrm):
 
 
 def _pcg(A, M, b, x, rtol, maxiter):
-    """Preconditioned conjugate gradients for SPD ``A`` from ``x``: the solution once
-    ``||b - A x|| <= rtol ||b||``, or None after ``maxiter`` steps (scipy's ``cg`` with its
-    LinearOperator wrappers, less their overhead)."""
-    r = b - A(x)
-    bound = rtol * np.sqrt(b @ b)
-    z = M(r)
-    p = z.copy()
-    rz = r @ z
-    for _ in range(maxiter + 1):
-        if np.sqrt(r @ r) <= bound:
-            return x
-        Ap = A(p)
-        pAp = p @ Ap
-        if not pAp > 0:
-            return None                      # breakdown: the caller's direct solve
-        alpha = rz / pAp
-        x = x + alpha * p
-        r = r - alpha * Ap
-        z = M(r)
-        rz_new = r @ z
-        p = z + (rz_new / rz) * p
-        rz = rz_new
-    return None
+    """Preconditioned conjugate gradients (scipy's ``cg``) for SPD ``A`` from ``x``: the solution once
+    ``||b - A x|| <= rtol ||b||``, or None when ``maxiter`` steps do not get there or CG breaks down."""
+    n = len(b)
+    d, info = sla.cg(sla.LinearOperator((n, n), matvec=A, dtype=np.float64), b, x0=x, rtol=rtol, atol=0.0,
+                     maxiter=maxiter, M=sla.LinearOperator((n, n), matvec=M, dtype=np.float64))
+    return d if info == 0 else None
 
 
 def _blocks(Q, S, C, P, pm):
