@@ -395,3 +395,15 @@ def test_the_radius_caches_know_field_mode_before_a_drag_and_the_groups(sphere):
     got = b.deform(offsets=[off[0]], radius=0.3, canonical=True)
     ref = Deformer(V, F).set_handles([[i, j]]).deform(offsets=[off[0]], radius=0.3, canonical=True)
     assert got.ok and got.lam == ref.lam and np.array_equal(got.V, ref.V)
+
+
+def test_radius_control_stops_at_a_jump_of_the_extent_without_bisecting_it_to_nothing():
+    """On the bunny from vertex 100, the region's extent jumps over 0.25 between two lams (it reaches the
+    ear): the search stops once its bracket is within 1% of lam, with the same closest radius a 1e-4
+    bracket finds (0.2367), in 8 solves where the fine bracket took 14."""
+    m = lqh.read_mesh(shared_mesh("bunny.off"))
+    d = Deformer(m.V, m.F, mode="grouped").set_handles([[100]])
+    r = d.deform(offsets=[[0.0, 0.03, 0.01]], radius=0.25)
+    assert r.status == "solved"
+    assert abs(r.radius - 0.2367) < 5e-4 and r.solves <= 10, (r.radius, r.solves)
+    assert "closest this mesh allows" in r.message

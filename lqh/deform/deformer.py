@@ -650,8 +650,11 @@ class Deformer:
                 lo = s if lo is None else max(lo, s)
             else:
                 hi = s if hi is None else min(hi, s)
-            if lo is not None and hi is not None and hi / lo < 1 + 1e-4:
-                break                                       # the extent jumps over R between two lams
+            if lo is not None and hi is not None and hi / lo < 1 + 1e-2:
+                # the extent jumps over R between two lams (the region reaches a new part of the
+                # mesh): within 1% of lam the extent moves by ~0.25% (r ~ lam^(-1/4)) on either side
+                # of the jump, so a narrower bracket finds nothing better
+                break
             if e > 0:
                 ratio = (max(e - r_h, 1e-3 * R) / max(R - r_h, 1e-3 * R)) ** k
                 s_new = s * min(max(ratio, 1e-3), 1e3)
