@@ -7,12 +7,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import lqh.viz.colours as colours
 import lqh.viz.figures as figures
-from lqh.viz._font import text_mask
-from lqh.app.state import read_png
+from lqh.viz.compose import compose, pixel_size, save_png
 
 ROOT = Path(__file__).resolve().parents[1]
-GREY = tuple(int(round(255 * c)) for c in figures.ZERO_GREY)
+GREY = tuple(int(round(255 * c)) for c in colours.ZERO_GREY)
+
+
+def read_png(path):
+    """A PNG as (h, w, channels) uint8, read by matplotlib (not by the code that wrote it)."""
+    from matplotlib.image import imread
+    return np.round(imread(path) * 255).astype(np.uint8)
 
 
 def run_figures(*argv, timeout=300):
@@ -136,18 +142,98 @@ def test_fallbacks_without_the_shared_meshes(monkeypatch, tmp_path):
 
 def test_colour_bands():
     v = np.array([-0.5, 0.0, 0.25, 1.0, 2.0])
-    s = figures.field_values(v, 1.0)
-    lo, hi = figures.CMAP_RANGE
+    s = colours.field_values(v, 1.0)
+    lo, hi = colours.CMAP_RANGE
     assert lo < s[0] < s[1] < 0 <= s[2] and s[3] == s[4] == 1.0 and s[0] > lo
-    img = figures.cmap_image(1060)
+    img = colours.cmap_image(1060)
     idx = lambda x: int(round((x - lo) / (hi - lo) * (img.shape[1] - 1)))     # noqa: E731
     assert tuple(img[0, idx(s[1])]) == GREY
-    assert tuple(img[0, idx(s[0])]) == tuple(int(round(255 * c)) for c in figures.NEG_PURPLE)
+    assert tuple(img[0, idx(s[0])]) == tuple(int(round(255 * c)) for c in colours.NEG_PURPLE)
     assert tuple(img[0, -1]) == (128, 0, 0) and tuple(img[0, idx(0.0) + 1][:2]) == (0, 0)   # jet: dark red to dark blue
 
 
-def test_lam_text_and_font():
+def test_lam_text():
     assert [figures.lam_txt(x) for x in (1e6, 1e3, 30.0, 8.5713, 0.01)] == ["1e6", "1e3", "30", "8.57", "0.01"]
-    assert text_mask("λ", 1).shape == (9, 5) and text_mask("λ", 1).any()
-    box = text_mask("\u2603", 1)                         # no glyph: a hollow box, not nothing
-    assert box[0].all() and not box[3, 1:4].any()
+
+
+# ---- composition with matplotlib: synthetic panel pictures, no GL -----------------
+
+def _composed(build):
+    fig = build()
+    rng = np.random.default_rng(1)
+    w, h = fig.size
+    for p in fig.panels:
+        p.image = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    return fig, compose(fig)
+
+
+def test_composition_places_each_panel_pixel_for_pixel(tmp_path):
+    fig, mf = _composed(figures.fig6)
+    with open(tmp_path / "f.png", "wb") as fh:
+        save_png(mf, fh)
+    img = read_png(tmp_path / "f.png")
+    W, H = pixel_size(mf)
+    assert img.shape[:2] == (H, W)
+    w, h = fig.size
+    assert len(mf.images) == len(fig.panels)
+    for p, im in zip(fig.panels, mf.images):
+        top = H - im.oy - h
+        np.testing.assert_array_equal(img[top:top + h, im.ox:im.ox + w, :3], p.image)
+
+
+def _boxes_apart(a, b):
+    return a.x1 <= b.x0 or b.x1 <= a.x0 or a.y1 <= b.y0 or b.y1 <= a.y0
+
+
+@pytest.mark.parametrize("name", figures.FIGURES)
+def test_composition_text_is_inside_the_figure_and_overlaps_nothing(name):
+    from matplotlib.text import Text
+    fig, mf = _composed(figures.BUILDERS[name])
+    mf.canvas.draw()
+    r = mf.canvas.get_renderer()
+    W, H = pixel_size(mf)
+    texts = [t for t in mf.findobj(Text) if t.get_visible() and t.get_text().strip()]
+    boxes = [t.get_window_extent(r) for t in texts]
+    assert len(texts) >= 2 * len(fig.panels) + 3           # title, captions, bar label, tick labels
+    for t, b in zip(texts, boxes):
+        assert b.x0 >= 0 and b.y0 >= 0 and b.x1 <= W and b.y1 <= H, (t.get_text(), b)
+    for i in range(len(boxes)):
+        for j in range(i + 1, len(boxes)):
+            assert _boxes_apart(boxes[i], boxes[j]), (texts[i].get_text(), texts[j].get_text())
+    pictures = [im.get_window_extent(r) for im in mf.images]
+    for t, b in zip(texts, boxes):
+        assert all(_boxes_apart(b, p) for p in pictures), t.get_text()
+    legend, bar = mf.legends[0].get_window_extent(r), mf.axes[0].get_tightbbox(r)
+    assert _boxes_apart(legend, bar) and legend.x1 <= W
+
+
+def test_colour_bar_and_keys_say_what_the_colours_mean(tmp_path):
+    fig, mf = _composed(figures.fig1)
+    with open(tmp_path / "f.png", "wb") as fh:
+        save_png(mf, fh)
+    (cax,) = mf.axes
+    labels = [t.get_text() for t in cax.get_xticklabels()]
+    assert labels[0] == "0" and float(labels[-1]) <= fig.vmax and len(labels) >= 3
+    # the bar as drawn, along its middle row, is the panels' blue to red from 0 to vmax
+    b = cax.get_window_extent()
+    img = read_png(tmp_path / "f.png")
+    row = img[img.shape[0] - int(round((b.y0 + b.y1) / 2)), int(np.ceil(b.x0)) + 2:int(b.x1) - 2, :3]
+    t = (np.arange(row.shape[0]) + 0.5) / row.shape[0]
+    assert np.abs(row / 255.0 - colours.jet(t)).max() < 0.03
+    keys = [t.get_text() for t in mf.legends[0].get_texts()]
+    assert keys == ["exactly 0", "u < 0", "handle", "fixed"]
+    _, mf6 = _composed(figures.fig6)
+    assert [t.get_text() for t in mf6.legends[0].get_texts()] == ["exactly 0", "handle"]
+
+
+def test_composition_ignores_the_users_matplotlib_settings(tmp_path):
+    import matplotlib
+    fig, mf = _composed(figures.fig6)
+    user = {"font.size": 30, "font.family": "serif", "text.color": "red", "xtick.labelsize": 4,
+            "axes.edgecolor": "green", "savefig.facecolor": "black", "savefig.dpi": 40}
+    with matplotlib.rc_context(user):
+        with open(tmp_path / "user.png", "wb") as fh:
+            save_png(compose(fig), fh)
+    with open(tmp_path / "default.png", "wb") as fh:
+        save_png(mf, fh)
+    np.testing.assert_array_equal(read_png(tmp_path / "user.png"), read_png(tmp_path / "default.png"))

@@ -14,7 +14,8 @@ def add_parser(sub):
 
     p = sub.add_parser(
         "figures", help="render the paper's figures (Figs. 1-6) to PNG, headlessly",
-        description="Compute the paper's figures with lqh and render them with polyscope on headless EGL: "
+        description="Compute the paper's figures with lqh, render them with polyscope on headless EGL and "
+                    "lay them out with matplotlib: "
                     "DIR/fig1.png ... fig6.png, DIR/captions.json (what every panel shows: mesh, energy, "
                     "discretization, lam, support) and DIR/README.md. Progress goes to stderr.")
     p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder (created if its parent exists)")

@@ -1,17 +1,18 @@
 """The paper's figures, computed with the library and rendered headlessly to PNG.
 
 ``lqh figures --out DIR`` (:mod:`lqh.cli.figures`) calls :func:`render_figures`.
-Every figure is computed first (numbers only, :func:`compute`), then each
-panel is drawn by polyscope on the EGL backend and the panels are tiled with
-numpy, with labels in a small bitmap font (:mod:`lqh.viz._font`). Next to the
-PNGs go ``captions.json`` (the facts of every panel: mesh, energy,
+Every figure is computed first (numbers only: a :class:`Figure` of
+:class:`Panel` scenes, by the builders in :data:`BUILDERS`), then each panel
+is drawn by polyscope on the EGL backend (:mod:`lqh.viz.render`) and the
+figure is laid out and saved with matplotlib (:mod:`lqh.viz.compose`). Next to
+the PNGs go ``captions.json`` (the facts of every panel: mesh, energy,
 discretization, mode, lam, support size, status) and ``README.md`` (the same
 as prose).
 
-Colour code, in every figure: a field or displacement magnitude runs blue to
-red (jet) from 0 to the figure's largest value; vertices where it is
-*exactly* zero are light grey; handles are red points, fixed vertices blue
-points.
+Colour code, in every figure (:mod:`lqh.viz.colours`): a field or
+displacement magnitude runs blue to red (jet) from 0 to the figure's largest
+value; vertices where it is *exactly* zero are light grey; handles are red
+points, fixed vertices blue points.
 
 The figures:
 
@@ -44,9 +45,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lqh.viz._font import LINE, draw_text, text_width
 from lqh.core.demo import demo_mesh_path, reference_meshes
-from lqh.errors import InputError, LqhError
+from lqh.errors import InputError
+# the app draws with the same colour scale and imports CMAP, CMAP_RANGE, cmap_image from here
+from lqh.viz.colours import CMAP, CMAP_RANGE, FIXED_BLUE, HANDLE_RED, cmap_image, field_values  # noqa: F401
+from lqh.viz.render import Curve, Mesh3, Points, Renderer, View, turn_to, xyz
 
 log = logging.getLogger(__name__)
 
@@ -54,199 +57,6 @@ FIGURES = ("fig1", "fig2", "fig3", "fig4", "fig5", "fig6")
 # The folder of real meshes the figures use (woody, bunny, camelhead): render_figures(meshes=...),
 # else $LQH_MESHES; generated stand-ins replace what is not there, and the captions say so.
 _MESHES = {"folder": None}
-
-ZERO_GREY = np.array([0.80, 0.80, 0.80])
-MESH_GREY = np.array([0.80, 0.80, 0.80])
-HANDLE_RED = (0.90, 0.05, 0.05)
-FIXED_BLUE = (0.10, 0.25, 0.95)
-BG = 255
-SCALE = 2                       # font scale of the labels
-
-
-# ---------------------------------------------------------------------------
-# Colours
-# ---------------------------------------------------------------------------
-def jet(t):
-    """The jet colormap (blue, cyan, yellow, red) of ``t`` in [0, 1], as (n, 3) floats."""
-    t = np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0)[..., None]
-    return np.clip(1.5 - np.abs(4.0 * t - np.array([3.0, 2.0, 1.0])), 0.0, 1.0)
-
-
-NEG_PURPLE = np.array([0.62, 0.30, 0.78])
-CMAP = "lqh_jet_zero"
-_BAND = 0.02                            # width of the grey and purple bands below 0 on the colour scale
-CMAP_RANGE = (-3 * _BAND, 1.0)
-
-
-def cmap_image(n=1060):
-    """The colour scale polyscope interpolates per pixel: purple (u < 0), grey (u == 0), then jet over (0, 1].
-
-    A vertex value is mapped by :func:`field_values` into one of the three
-    bands, so the boundary of the exactly-zero region is drawn as a sharp
-    line across the triangles instead of a blur between vertex colours.
-    """
-    s = np.linspace(CMAP_RANGE[0], CMAP_RANGE[1], n)
-    c = jet(np.clip(s, 0.0, 1.0))
-    c[s < 0] = ZERO_GREY
-    c[s < -2 * _BAND] = NEG_PURPLE
-    return (np.repeat(c[None], 8, axis=0) * 255).round().astype(np.uint8)
-
-
-def field_values(values, vmax, zero_grey=True):
-    """Scalar values for :data:`CMAP`: v/vmax where v > 0, the grey band where v == 0, purple where v < 0."""
-    v = np.asarray(values, dtype=np.float64)
-    t = v / vmax if vmax > 0 else np.zeros_like(v)
-    out = np.clip(t, 0.0, 1.0)
-    if zero_grey:
-        out[v == 0] = -_BAND
-    out[v < 0] = -2.5 * _BAND
-    return out
-
-
-# ---------------------------------------------------------------------------
-# Scenes and the renderer
-# ---------------------------------------------------------------------------
-@dataclass
-class Mesh3:
-    V: np.ndarray
-    F: np.ndarray
-    values: np.ndarray = None           # (n,) values of field_values, drawn with CMAP
-    colors: np.ndarray = None           # or (n, 3) plain per-vertex colours; neither: plain grey
-    edges: float = 0.0                  # wireframe width (0: none)
-    flat: bool = False                  # unlit colours (planar panels)
-
-
-@dataclass
-class Points:
-    P: np.ndarray
-    color: tuple = HANDLE_RED
-    radius: float = 0.006               # relative to the scene's length scale
-
-
-@dataclass
-class Curve:
-    nodes: np.ndarray
-    edges: np.ndarray
-    color: tuple = (0.35, 0.35, 0.35)
-    radius: float = 0.0015
-
-
-@dataclass
-class View:
-    """The camera: the scene is turned by ``turn`` (3 x 3), then seen along -z with y up.
-
-    Polyscope's up direction stays ``y_up``: switching it between panels of
-    one process leaves later screenshots blank, so other orientations are
-    made by turning the geometry instead.
-    """
-    turn: np.ndarray = None             # rotation applied to every item before drawing (None: identity)
-    fov: float = 20.0
-    margin: float = 0.06
-    box: np.ndarray = None              # points to frame, before the turn (default: everything in the scene)
-
-
-def turn_to(look, up):
-    """The rotation taking direction ``look`` to -z and ``up`` to +y (for :class:`View`)."""
-    d = np.asarray(look, dtype=np.float64)
-    d /= np.linalg.norm(d)
-    u = np.asarray(up, dtype=np.float64)
-    u = u - (u @ d) * d
-    u /= np.linalg.norm(u)
-    r = np.cross(d, u)
-    return np.vstack([r, u, -d])        # rows: the new x, y, z axes
-
-
-class Renderer:
-    """Polyscope on headless EGL, started once per process."""
-
-    def __init__(self):
-        try:
-            import polyscope as ps
-        except ImportError as exc:          # pragma: no cover - polyscope is a dependency
-            raise LqhError(f"lqh figures needs polyscope ({exc})") from None
-        self.ps = ps
-        ps.set_use_prefs_file(False)
-        ps.set_verbosity(0)
-        ps.set_print_prefix("[lqh figures] ")
-        ps.set_allow_headless_backends(True)
-        try:
-            ps.init("openGL3_egl")
-        except Exception as exc:
-            raise LqhError("could not start headless OpenGL (EGL) for rendering: "
-                           f"{str(exc).splitlines()[0][:160] if str(exc) else type(exc).__name__}") from None
-        ps.set_ground_plane_mode("none")
-        ps.set_background_color((1.0, 1.0, 1.0))
-        ps.set_SSAA_factor(2)
-        ps.set_up_dir("y_up")
-        ps.set_front_dir("z_front")
-        self._count = 0
-        import tempfile
-        from lqh.app.state import write_png
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / f"{CMAP}.png"
-            write_png(path, cmap_image())
-            ps.load_color_map(CMAP, str(path))
-
-    def render(self, items, size, view):
-        """Draw ``items`` (Mesh3, Points, Curve) into an (h, w, 3) uint8 image of ``size`` = (w, h)."""
-        ps = self.ps
-        ps.remove_all_structures()
-        T = np.eye(3) if view.turn is None else np.asarray(view.turn, dtype=np.float64)
-
-        def place(P):
-            return _xyz(P) @ T.T
-
-        pts = []
-        for it in items:
-            # fresh names: polyscope keeps some options (the material) per structure name
-            self._count += 1
-            name = f"s{self._count}"
-            if isinstance(it, Mesh3):
-                V = place(it.V)
-                m = ps.register_surface_mesh(name, V, it.F, smooth_shade=not it.flat, edge_width=it.edges,
-                                             edge_color=(0.3, 0.3, 0.3), color=tuple(MESH_GREY),
-                                             material="flat" if it.flat else "clay")
-                m.set_back_face_policy("identical")
-                if it.values is not None:
-                    m.add_scalar_quantity("u", it.values, defined_on="vertices", enabled=True, cmap=CMAP,
-                                          vminmax=CMAP_RANGE)
-                elif it.colors is not None:
-                    m.add_color_quantity("c", np.clip(it.colors, 0, 1), defined_on="vertices", enabled=True)
-                pts.append(V)
-            elif isinstance(it, Points):
-                if len(it.P):
-                    ps.register_point_cloud(name, place(np.atleast_2d(it.P)), radius=it.radius, color=it.color,
-                                            material="flat")
-            elif isinstance(it, Curve):
-                if len(it.edges):
-                    ps.register_curve_network(name, place(it.nodes), it.edges, radius=it.radius, color=it.color,
-                                              material="flat")
-        w, h = size
-        ps.set_window_size(w, h)
-        box = np.vstack(pts) if view.box is None else place(view.box)
-        eye, target = _frame(box, view.fov, view.margin, w / h)
-        ps.set_vertical_fov_degrees(view.fov)
-        ps.look_at(tuple(eye), tuple(target))
-        buf = ps.screenshot_to_buffer(transparent_bg=False)
-        img = np.ascontiguousarray(buf[..., :3])
-        if img.shape[:2] != (h, w):         # a framebuffer of another size: crop or pad to the asked one
-            out = np.full((h, w, 3), BG, np.uint8)
-            hh, ww = min(h, img.shape[0]), min(w, img.shape[1])
-            out[:hh, :ww] = img[:hh, :ww]
-            img = out
-        return img
-
-
-def _frame(P, fov, margin, aspect):
-    """Camera eye and target, looking along -z with y up, so that the points P fill the picture."""
-    P = _xyz(P)
-    a, b, z = P[:, 0], P[:, 1], P[:, 2]
-    ca, cb = 0.5 * (a.max() + a.min()), 0.5 * (b.max() + b.min())
-    half_h = max(0.5 * (b.max() - b.min()), 0.5 * (a.max() - a.min()) / aspect) * (1.0 + 2 * margin)
-    half_h = max(half_h, 1e-9)
-    dist = half_h / np.tan(np.radians(fov) / 2.0)
-    front = z.max()                     # frame the nearest depth: nothing pokes out of the picture
-    return np.array([ca, cb, front + dist]), np.array([ca, cb, front])
 
 
 # ---------------------------------------------------------------------------
@@ -314,11 +124,6 @@ def _boundary_curve(V, F):
     if not nodes:
         return np.zeros((0, 3)), np.zeros((0, 2), dtype=np.int64)
     return np.vstack(nodes), np.vstack(edges)
-
-
-def _xyz(V):
-    V = np.asarray(V, dtype=np.float64)
-    return V if V.shape[1] == 3 else np.column_stack([V, np.zeros(len(V))])
 
 
 def _shared(name):
@@ -433,24 +238,24 @@ def fig2():
         g = Deformer(V2, F, mode="global").set_handles([[h]], fixed=fixed if len(fixed) else None)
         rows.append((label, g.deform(offsets=[off]), fixed, what))
     vmax = max(float(np.linalg.norm(rr.U, axis=1).max()) for _, rr, _, _ in rows)
-    bnodes, bedges = _boundary_curve(_xyz(V2), F)
+    bnodes, bedges = _boundary_curve(xyz(V2), F)
     rest_curve = Curve(bnodes + [0, 0, 1e-3 * diag], bedges, (0.45, 0.45, 0.45), 0.0025)
     panels = [Panel("(a) rest shape and handle", f"{name}, {n} vertices; handle vertex {h}",
-                    [Mesh3(_xyz(V2), F, flat=True), Points(_xyz(V2[[h]]), HANDLE_RED, 0.012)],
+                    [Mesh3(xyz(V2), F, flat=True), Points(xyz(V2[[h]]), HANDLE_RED, 0.012)],
                     dict(mesh=name, n_vertices=n, handle=[h], offset=off.tolist()))]
     for label, rr, fixed, what in rows:
         mag = np.linalg.norm(rr.U, axis=1)
-        items = [Mesh3(_xyz(rr.V), F, values=field_values(mag, vmax), flat=True), rest_curve,
-                 Points(_xyz(rr.V[[h]]), HANDLE_RED, 0.012)]
+        items = [Mesh3(xyz(rr.V), F, values=field_values(mag, vmax), flat=True), rest_curve,
+                 Points(xyz(rr.V[[h]]), HANDLE_RED, 0.012)]
         if len(fixed):
-            items.append(Points(_xyz(V2[fixed]), FIXED_BLUE, 0.003))
+            items.append(Points(xyz(V2[fixed]), FIXED_BLUE, 0.003))
         k = int(np.count_nonzero(mag))
         panels.append(Panel(label, f"{what}; moved: {_pct(k, n)}",
                             items, dict(mesh=name, n_vertices=n, energy="biharmonic", discretization="consistent",
                                         mode=rr.mode, lam=None if rr.mode == "global" else rr.lam,
                                         radius=rr.radius if rr.mode != "global" else None, fixed=int(len(fixed)),
                                         moved_vertices=k, status=rr.status, constraints=what)))
-    box = np.vstack([_xyz(V2)] + [_xyz(rr.V) for _, rr, _, _ in rows])
+    box = np.vstack([xyz(V2)] + [xyz(rr.V) for _, rr, _, _ in rows])
     caption = (f"{name} ({n} vertices), one handle vertex (red) moved by ({off[0]:.3g}, {off[1]:.3g}); the rest "
                f"outline is drawn in grey. (b) LQBH (grouped mode, consistent discretization) needs no fixed "
                f"vertices: λ = {lam_txt(rows[0][1].lam)} (set by radius 0.3 of the diagonal) moves "
@@ -659,109 +464,6 @@ BUILDERS = {"fig1": fig1, "fig2": fig2, "fig3": fig3, "fig4": fig4, "fig5": fig5
 
 
 # ---------------------------------------------------------------------------
-# Composition
-# ---------------------------------------------------------------------------
-PAD = 14
-TEXT = (20, 20, 20)
-SUBTEXT = (90, 90, 90)
-
-
-def _wrap(text, width_px, scale=SCALE):
-    words, lines, cur = text.split(), [], ""
-    for w in words:
-        t = w if not cur else cur + " " + w
-        if text_width(t, scale) <= width_px:
-            cur = t
-        else:
-            if cur:
-                lines.append(cur)
-            cur = w
-    if cur:
-        lines.append(cur)
-    return lines
-
-
-def _swatch(img, x, y, color, w=40, h=18):
-    img[y:y + h, x:x + w] = (np.asarray(color) * 255).round().astype(np.uint8)
-    img[y, x:x + w] = img[y + h - 1, x:x + w] = 60
-    img[y:y + h, x] = img[y:y + h, x + w - 1] = 60
-
-
-def _dot(img, x, y, color, r=7):
-    yy, xx = np.mgrid[0:2 * r + 4, 0:2 * r + 4]
-    disk = (yy - r - 2) ** 2 + (xx - r - 2) ** 2 <= r * r
-    img[y:y + 2 * r + 4, x:x + 2 * r + 4][disk] = (np.asarray(color) * 255).round().astype(np.uint8)
-
-
-def _legend(fig, width):
-    """The colour bar (its quantity above it, 0 and the maximum below), then the keys that the figure uses."""
-    lh = LINE * SCALE
-    h = lh + 18 + 4 + lh
-    img = np.full((h, width, 3), BG, np.uint8)
-    bar_w = 360
-    x0, yb = PAD, lh
-    draw_text(img, x0, 0, f"colour: {fig.legend}", SCALE, TEXT)
-    img[yb:yb + 18, x0:x0 + bar_w] = (jet(np.linspace(0, 1, bar_w)) * 255).round().astype(np.uint8)[None]
-    img[yb, x0:x0 + bar_w] = img[yb + 17, x0:x0 + bar_w] = 60
-    img[yb:yb + 18, x0] = img[yb:yb + 18, x0 + bar_w - 1] = 60
-    draw_text(img, x0, yb + 22, "0", SCALE, TEXT)
-    top = f"{fig.vmax:.3g}"
-    draw_text(img, x0 + bar_w - text_width(top), yb + 22, top, SCALE, TEXT)
-    x = x0 + bar_w + 30
-    keys = []
-    if fig.legend_zero:
-        keys.append(("box", ZERO_GREY, "exactly 0"))
-    if fig.negative:
-        keys.append(("box", NEG_PURPLE, f"{fig.legend} < 0"))
-    kinds = {type(it).__name__ + str(getattr(it, "color", "")) for p in fig.panels for it in p.items}
-    if any(k.startswith("Points") and str(HANDLE_RED) in k for k in kinds):
-        keys.append(("dot", HANDLE_RED, "handle"))
-    if any(k.startswith("Points") and str(FIXED_BLUE) in k for k in kinds):
-        keys.append(("dot", FIXED_BLUE, "fixed"))
-    for kind, col, label in keys:
-        if kind == "box":
-            _swatch(img, x, yb, col)
-            x += 48
-        else:
-            _dot(img, x, yb, col)
-            x += 24
-        draw_text(img, x, yb + 2, label, SCALE, TEXT)
-        x += text_width(label) + 30
-    return img
-
-
-def compose(fig):
-    """Tile the rendered panels with their labels, a title and the colour legend."""
-    w, h = fig.size
-    cols = fig.cols
-    rows = (len(fig.panels) + cols - 1) // cols
-    lh = LINE * SCALE
-    width = cols * w + (cols + 1) * PAD
-    label_lines = [[(ln, TEXT) for ln in _wrap(p.label, w - 4)] + [(ln, SUBTEXT) for ln in _wrap(p.detail, w - 4)]
-                   for p in fig.panels]
-    text_h = max(len(ls) for ls in label_lines) * lh + 8
-    cell_h = h + text_h
-    tscale = 3 if text_width(fig.title, 3) <= width - 2 * PAD else SCALE
-    title = _wrap(fig.title, width - 2 * PAD, tscale)
-    title_h = PAD + len(title) * LINE * tscale + PAD
-    legend = _legend(fig, width)
-    height = title_h + rows * cell_h + (rows - 1) * PAD + PAD + legend.shape[0] + PAD
-    img = np.full((height, width, 3), BG, np.uint8)
-    for j, line in enumerate(title):
-        draw_text(img, PAD, PAD + j * LINE * tscale, line, tscale, TEXT)
-    for k, (p, lines) in enumerate(zip(fig.panels, label_lines)):
-        r, c = divmod(k, cols)
-        x = PAD + c * (w + PAD)
-        y = title_h + r * (cell_h + PAD)
-        img[y:y + h, x:x + w] = p.image
-        for j, (line, col) in enumerate(lines):
-            draw_text(img, x + 2, y + h + 6 + j * lh, line, SCALE, col)
-    y = title_h + rows * cell_h + (rows - 1) * PAD + PAD
-    img[y:y + legend.shape[0]] = legend
-    return img
-
-
-# ---------------------------------------------------------------------------
 # The whole run
 # ---------------------------------------------------------------------------
 def _progress(msg):
@@ -795,9 +497,9 @@ def check_out_dir(out):
 
 
 def _readme(facts):
-    lines = ["# Figures", "", "Rendered by `lqh figures` (polyscope, headless EGL). Colour: blue to red (jet) from 0 "
-             "to each figure's largest value; light grey where the quantity is exactly zero; red points are handles, "
-             "blue points fixed vertices.", ""]
+    lines = ["# Figures", "", "Rendered by `lqh figures` (polyscope on headless EGL, laid out with matplotlib). "
+             "Colour: blue to red (jet) from 0 to each figure's largest value; light grey where the quantity is "
+             "exactly zero; red points are handles, blue points fixed vertices.", ""]
     for name, f in facts.items():
         lines += [f"## {f['title']}", "", f"![{name}]({f['file']})", "", f["caption"], ""]
         for note in f["notes"]:
@@ -820,8 +522,8 @@ def render_figures(out, only=None, progress=_progress, meshes=None):
     meshes : folder of the real meshes figures 2, 3 and 5 use (default ``$LQH_MESHES``).
     """
     _MESHES["folder"] = meshes
-    from lqh.app.state import write_png
     from lqh.core.atomic import atomic_open
+    from lqh.viz.compose import compose, pixel_size, save_png
 
     out = check_out_dir(out)
     names = list(FIGURES) if not only else list(dict.fromkeys(only))
@@ -849,12 +551,15 @@ def render_figures(out, only=None, progress=_progress, meshes=None):
         progress(f"{nm}: rendering {len(fig.panels)} panels")
         for p in fig.panels:
             p.image = renderer.render(p.items, fig.size, fig.view)
-        img = compose(fig)
-        write_png(out / f"{nm}.png", img)
+        t2 = time.perf_counter()
+        mf = compose(fig)
+        with atomic_open(out / f"{nm}.png", "wb") as fh:
+            save_png(mf, fh)
+        width, height = pixel_size(mf)
         fig.seconds = time.perf_counter() - t0
-        progress(f"{nm}: {img.shape[1]} x {img.shape[0]} px, computed in {t1 - t0:.1f} s, rendered in "
-                 f"{fig.seconds - (t1 - t0):.1f} s -> {out / (nm + '.png')}")
-        facts[nm] = _jsonable(dict(fig.facts(), width=int(img.shape[1]), height=int(img.shape[0])))
+        progress(f"{nm}: {width} x {height} px, computed in {t1 - t0:.1f} s, rendered in {t2 - t1:.1f} s, "
+                 f"composed in {fig.seconds - (t2 - t1) - (t1 - t0):.1f} s -> {out / (nm + '.png')}")
+        facts[nm] = _jsonable(dict(fig.facts(), width=width, height=height))
     facts = {k: facts[k] for k in FIGURES if k in facts}
     with atomic_open(cap_path, "wb") as fh:
         fh.write((json.dumps(facts, indent=1, ensure_ascii=False) + "\n").encode("utf-8"))
