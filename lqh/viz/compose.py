@@ -88,6 +88,13 @@ def _keys(fig):
     return keys
 
 
+def _opaque_rgba(img):
+    img = np.asarray(img, dtype=np.uint8)
+    if img.shape[2] == 4:
+        return img
+    return np.concatenate([img, np.full(img.shape[:2] + (1,), 255, np.uint8)], axis=2)
+
+
 def _ticks(vmax):
     """Round tick values in [0, vmax], 0 included (matplotlib's MaxNLocator)."""
     from matplotlib.ticker import MaxNLocator
@@ -133,7 +140,7 @@ def _compose(fig):
     top = PAD + int(np.ceil(title_h)) + PAD
     bar_label, bar_label_h = block([f"colour: {fig.legend}, from 0 to {fig.vmax:.3g}"], props["key"], TEXT)
     tick_h = 30                                 # the tick marks and their labels below the bar
-    legend_top = top + rows * cell_h + (rows - 1) * PAD + PAD
+    legend_top = top + rows * cell_h + (rows - 1) * PAD + PAD + 2 * GAP
     bar_top = legend_top + int(np.ceil(bar_label_h)) + 4
     H = bar_top + BAR_H + tick_h + PAD
     mf.set_size_inches(W / DPI, H / DPI)
@@ -152,8 +159,9 @@ def _compose(fig):
         r, c = divmod(k, cols)
         x = PAD + c * (w + PAD)
         y = top + r * (cell_h + PAD)
-        # pixel offsets from the bottom left, no resampling (axes + imshow would cost 50 ms each)
-        mf.figimage(p.image, xo=x, yo=H - y - h, origin="upper")
+        # pixel offsets from the bottom left, no resampling (axes + imshow would cost 50 ms each);
+        # given opaque RGBA, Agg draws it in half the time it takes for RGB
+        mf.figimage(_opaque_rgba(p.image), xo=x, yo=H - y - h, origin="upper")
         lab.set_position((fx(x + 2), fy(y + h + GAP)))
         det.set_position((fx(x + 2), fy(y + h + GAP + lab_h + 3)))
 
