@@ -12,6 +12,9 @@ import numpy as np
 import pytest
 
 import lqh.core.mesh as mesh_mod
+import lqh.core.meshio as meshio
+from lqh.core.meshio import obj as meshio_obj, off as meshio_off
+from lqh.core.meshio.text import Where
 from lqh.errors import MeshError
 from lqh.core.mesh import Mesh, mesh_hash, read_mesh, validate_mesh, write_mesh
 
@@ -261,7 +264,7 @@ def test_obj_fast_and_general_readers_agree(tmp_path):
     text = (tmp_path / "fast.obj").read_text()
     slow = text.replace("\n", " # inline comments force the general reader\n", 5)
     (tmp_path / "slow.obj").write_text(slow)
-    assert mesh_mod._obj_fast(slow.encode(), mesh_mod._Where()) is None
+    assert meshio_obj.fast(slow.encode(), Where()) is None
     a, b = read_mesh(tmp_path / "fast.obj"), read_mesh(tmp_path / "slow.obj")
     assert np.array_equal(bits(a.V), bits(b.V)) and np.array_equal(a.F, b.F)
 
@@ -272,7 +275,7 @@ def test_off_fast_and_general_readers_agree(tmp_path):
     text = (tmp_path / "fast.off").read_text()
     slow = "# comment\n" + text.replace("\n", "\n\n", 7)
     (tmp_path / "slow.off").write_text(slow)
-    assert mesh_mod._off_fast(slow.encode(), mesh_mod._Where()) is None
+    assert meshio_off.fast(slow.encode(), Where()) is None
     a, b = read_mesh(tmp_path / "fast.off"), read_mesh(tmp_path / "slow.off")
     assert np.array_equal(bits(a.V), bits(b.V)) and np.array_equal(a.F, b.F)
 
@@ -867,7 +870,7 @@ def test_write_failure_midway_removes_temp_file(tmp_path, monkeypatch):
         yield b"v 0 0 0\n"
         raise KeyboardInterrupt
 
-    monkeypatch.setitem(mesh_mod._WRITERS, ".obj", broken_writer)
+    monkeypatch.setitem(meshio.WRITERS, ".obj", broken_writer)
     with pytest.raises(KeyboardInterrupt):
         write_mesh(path, V, F)
     assert path.read_text() == "old contents\n"
