@@ -9,13 +9,17 @@ energy         discretization  Q                       w
 =============  ==============  ======================  ===========
 harmonic       paper           L                       1
 biharmonic     paper           L^T L                   1
-harmonic       consistent      L                       m / A
-biharmonic     consistent      A * L M^-1 L            m / A
+harmonic       consistent      L                       m / A_c
+biharmonic     consistent      A_c * L M^-1 L          m / A_c
 =============  ==============  ======================  ===========
 
-``consistent`` is the ``paper`` energy written on the mesh scaled to unit
-total area (``M~ = M / A``; ``L`` is scale invariant), so ``lam`` means the
-same thing on any remeshing or scaling of the same shape.
+``consistent`` is the ``paper`` energy written on each connected component
+scaled to unit area (``M~ = M / A_c``, with ``A_c`` the area of the vertex's
+component; ``L`` is scale invariant), so ``lam`` means the same thing on any
+remeshing or scaling of the same shape, whatever other components the file
+holds. The operators are computed on the mesh scaled to unit bounding-box
+diagonal, so the field is the same at any coordinate scale in
+:data:`SCALE_RANGE`; a mesh outside it is refused in one line.
 """
 from __future__ import annotations
 
@@ -25,9 +29,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from lqh.errors import InputError
+from lqh.errors import InputError, MeshError
+from lqh.core.geometry import normalized
 from lqh.core.mesh import check_memory, validate_mesh
-from lqh.core.operators import cotangent_laplacian, laplacian_and_mass, mass_matrix
+from lqh.core.operators import cotangent_laplacian, laplacian_and_unit_mass, mass_matrix
 
 ENERGIES = ("harmonic", "biharmonic")
 DISCRETIZATIONS = ("consistent", "paper")
@@ -44,7 +49,8 @@ class Energy:
     """``Q`` (n,n) CSR symmetric PSD, ``w`` (n,) l1 weights, plus mesh facts.
 
     ``referenced`` marks vertices that belong to a face; the others are never
-    part of a solve and stay at zero. ``component`` labels connected components.
+    part of a solve and stay at zero. ``component`` labels connected components
+    and ``component_area`` holds the area of each (``area`` is their sum).
     """
 
     Q: sp.csr_matrix
@@ -57,11 +63,19 @@ class Energy:
     referenced: np.ndarray
     component: np.ndarray
     n_components: int
+    component_area: np.ndarray = None
     _cache: dict = field(default_factory=dict, repr=False)
 
     @property
     def n(self):
         return self.Q.shape[0]
+
+    def area_at(self, vertices):
+        """The total area of the components that hold ``vertices`` (each counted once)."""
+        if self.component_area is None:
+            return self.area
+        comps = np.unique(self.component[np.asarray(vertices, dtype=np.int64)])
+        return float(self.component_area[comps].sum()) if len(comps) else self.area
 
 
 #: Peak bytes per (vertex + face) of :func:`build_energy`, measured with
@@ -99,35 +113,67 @@ def build_energy(V, F, energy="biharmonic", discretization="consistent", L=None,
     check_choice("discretization", discretization, DISCRETIZATIONS)
     V, F = validate_mesh(V, F)            # skips the quality checks for arrays read_mesh already checked
     n = len(V)
+    d = check_scale(V)
     check_memory(setup_bytes(n, len(F), energy),
                  f"setting up the {energy} energy of a mesh with {n:,} vertices and {len(F):,} faces")
     if L is None and M is None:
-        L, M = laplacian_and_mass(V, F)
-    if L is None:
-        L = cotangent_laplacian(V, F)
-    if M is None:
-        M = mass_matrix(V, F)
-    m = np.asarray(M.diagonal(), dtype=np.float64).copy()
-    area = float(m.sum())
+        L, m, d = laplacian_and_unit_mass(V, F)
+    else:
+        if L is None:
+            L = cotangent_laplacian(V, F)
+        if M is None:
+            M = mass_matrix(V, F)
+        m = np.asarray(M.diagonal(), dtype=np.float64) / d / d
+    # Everything below uses the masses of the mesh scaled to unit bounding-box diagonal: the
+    # energies depend on them only through ratios, and these stay of order one at any scale.
     referenced = np.zeros(n, dtype=bool)
     referenced[F.ravel()] = True
     ncomp, comp = connected_components(L, directed=False)
+    comp_area = np.bincount(comp, weights=m, minlength=ncomp)     # each component's own area
+    own = comp_area[comp]                                          # per vertex: its component's area
     inv_m = np.zeros(n)
-    inv_m[m > 0] = 1.0 / m[m > 0]
+    inv_m[m > 0] = own[m > 0] / m[m > 0]
     if energy == "harmonic":
         Q = L.copy()
     elif discretization == "paper":
         Q = (L.T @ L)
     else:
-        Q = L @ sp.diags(area * inv_m) @ L          # the area folded into the diagonal: no pass over Q
+        Q = L @ sp.diags(inv_m) @ L          # each component's area folded into the diagonal: no pass over Q
     Q = sp.csr_matrix(Q)
     Q.sum_duplicates()
     Q.sort_indices()
     Q = _exactly_symmetric(Q)
-    w = np.ones(n) if discretization == "paper" else m / area
+    if discretization == "paper":
+        w = np.ones(n)
+    else:
+        w = np.zeros(n)
+        w[m > 0] = m[m > 0] / own[m > 0]
     w[~referenced] = 0.0
-    return Energy(Q=Q, w=w, L=L, m=m, area=area, energy=energy, discretization=discretization,
-                  referenced=referenced, component=comp, n_components=ncomp)
+    if not (np.isfinite(Q.data).all() and np.isfinite(w).all()):
+        raise MeshError("the mesh's operators are not finite (degenerate faces at this coordinate scale); "
+                        "rescale the mesh or remove its degenerate faces")
+    with np.errstate(over="ignore", under="ignore"):
+        m_own = (m * d) * d
+        comp_area = (comp_area * d) * d
+    return Energy(Q=Q, w=w, L=L, m=m_own, area=float(comp_area.sum()), energy=energy,
+                  discretization=discretization, referenced=referenced, component=comp, n_components=ncomp,
+                  component_area=comp_area)
+
+
+#: The bounding-box diagonals :func:`build_energy` accepts. Beyond them the
+#: areas (the diagonal squared, and far smaller for small faces) leave the
+#: range of float64 or lose their digits.
+SCALE_RANGE = (1e-100, 1e100)
+
+
+def check_scale(V):
+    """The bounding-box diagonal of ``V``; MeshError outside :data:`SCALE_RANGE`."""
+    _, d = normalized(V)
+    lo, hi = SCALE_RANGE
+    if not lo <= d <= hi:
+        raise MeshError(f"the mesh's bounding-box diagonal is {d:.3g}; lqh works with diagonals from "
+                        f"{lo:g} to {hi:g} (areas would not be representable in float64): rescale the mesh")
+    return d
 
 
 def _exactly_symmetric(Q):

@@ -66,6 +66,7 @@ from pathlib import Path
 import numpy as np
 
 from lqh.core.atomic import atomic_open
+from lqh.core.geometry import face_area_terms
 from lqh.core.meshio import READERS, WRITERS
 from lqh.core.meshio.text import Where, num
 from lqh.errors import InputError, MeshError
@@ -331,37 +332,6 @@ def _check_arrays(V, F, where: Where) -> tuple[np.ndarray, np.ndarray]:
     return V, F
 
 
-def _area_terms(V: np.ndarray, F: np.ndarray, chunk: int = 1 << 18):
-    """Twice the area and the squared longest edge of every face, both divided by
-    the square of the face's largest edge-vector component (no overflow or underflow;
-    the ratio of the two is what the zero-area test needs). Also returns that scale."""
-    m = len(F)
-    twice = np.empty(m)
-    longest2 = np.empty(m)
-    scale = np.empty(m)
-    with np.errstate(over="ignore", invalid="ignore"):
-        for s in range(0, m, chunk):
-            f = F[s:s + chunk]
-            p0 = V[f[:, 0]]
-            e0 = V[f[:, 1]] - p0
-            e1 = V[f[:, 2]] - p0
-            sc = np.maximum(np.abs(e0).max(axis=1), np.abs(e1).max(axis=1))
-            sc[sc == 0] = 1.0
-            e0 /= sc[:, None]
-            e1 /= sc[:, None]
-            cx = e0[:, 1] * e1[:, 2] - e0[:, 2] * e1[:, 1]
-            cy = e0[:, 2] * e1[:, 0] - e0[:, 0] * e1[:, 2]
-            cz = e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0]
-            twice[s:s + chunk] = np.sqrt(cx * cx + cy * cy + cz * cz)
-            e2 = e1 - e0
-            l0 = np.einsum("ij,ij->i", e0, e0)
-            l1 = np.einsum("ij,ij->i", e1, e1)
-            l2 = np.einsum("ij,ij->i", e2, e2)
-            longest2[s:s + chunk] = np.maximum(np.maximum(l0, l1), l2)
-            scale[s:s + chunk] = sc
-    return twice, longest2, scale
-
-
 def _check_quality(V: np.ndarray, F: np.ndarray, where: Where) -> None:
     """Repeated vertices, zero area, duplicate faces, non-manifold edges."""
     a, b, c = F[:, 0], F[:, 1], F[:, 2]
@@ -373,7 +343,7 @@ def _check_quality(V: np.ndarray, F: np.ndarray, where: Where) -> None:
         raise where.err(f"{where.face(t)} uses vertex {v} twice (vertices {f[0]}, {f[1]}, {f[2]}); "
                         "a triangle needs 3 different vertices")
 
-    twice_area, longest2, scale = _area_terms(V, F)
+    twice_area, longest2, scale = face_area_terms(V, F)
     flat = twice_area <= AREA_TOLERANCE * longest2
     if flat.any():
         t = int(np.argmax(flat))

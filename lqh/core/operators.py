@@ -12,14 +12,22 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["cotangent_laplacian", "mass_matrix", "laplacian_and_mass", "face_areas", "adjacency"]
+from lqh.core.geometry import face_areas as geometry_face_areas, normalized
+
+__all__ = ["cotangent_laplacian", "mass_matrix", "laplacian_and_mass", "laplacian_and_unit_mass", "face_areas",
+           "adjacency"]
 
 
 def _corner_cotangents(V, F):
-    """Cotangent of the angle at each corner; (m,3), column k is the corner at F[:,k]."""
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F, dtype=np.int64)
-    p = V[F]                                   # (m,3,3)
+    """Cotangent of the angle at each corner, (m,3) (column k is the corner at F[:,k]), and twice
+    the face areas, both computed on :func:`~lqh.core.geometry.normalized` coordinates.
+
+    The cotangents are scale invariant; the areas are those of the mesh scaled
+    to unit bounding-box diagonal (multiply by ``d**2`` for the mesh's own).
+    Returns ``(cot, dblarea, d)``.
+    """
+    Vn, d = normalized(V)
+    p = Vn[np.asarray(F, dtype=np.int64)]      # (m,3,3)
     # Edge opposite corner k goes from corner k+1 to corner k+2.
     e = [p[:, (k + 2) % 3] - p[:, (k + 1) % 3] for k in range(3)]
     dblarea = np.linalg.norm(np.cross(e[0], e[1]), axis=1)
@@ -28,14 +36,12 @@ def _corner_cotangents(V, F):
         a = -e[(k + 2) % 3]                    # corner k -> corner k+1
         b = e[(k + 1) % 3]                     # corner k -> corner k+2
         cot[:, k] = np.einsum("ij,ij->i", a, b) / dblarea
-    return cot, dblarea
+    return cot, dblarea, d
 
 
 def face_areas(V, F):
-    """Triangle areas, (m,) float64."""
-    V = np.asarray(V, dtype=np.float64)
-    p = V[np.asarray(F, dtype=np.int64)]
-    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    """Triangle areas, (m,) float64, accurate at any coordinate scale (:func:`lqh.core.geometry.face_areas`)."""
+    return geometry_face_areas(V, F)
 
 
 def cotangent_laplacian(V, F):
@@ -59,7 +65,7 @@ def cotangent_laplacian(V, F):
     True
     """
     V, F = _as_arrays(V, F)
-    cot, _ = _corner_cotangents(V, F)
+    cot, _, _ = _corner_cotangents(V, F)
     return _laplacian_from_cot(F, cot, len(V))
 
 
@@ -87,9 +93,23 @@ def _laplacian_from_cot(F, cot, n):
 
 def laplacian_and_mass(V, F):
     """``(cotangent_laplacian(V, F), mass_matrix(V, F))`` with the corner cotangents computed once."""
+    L, m, d = laplacian_and_unit_mass(V, F)
+    with np.errstate(over="ignore", under="ignore"):
+        return L, sp.diags((m * d) * d)
+
+
+def laplacian_and_unit_mass(V, F):
+    """``(L, m, d)``: the cotangent Laplacian, the Voronoi masses of the mesh scaled to unit
+    bounding-box diagonal, and that diagonal ``d`` (the mesh's own masses are ``m * d**2``).
+
+    Every number here is of order one whatever the coordinates' scale, which
+    is what the energies need: they depend on the masses only through ratios.
+    """
     V, F = _as_arrays(V, F)
-    cot, dblarea = _corner_cotangents(V, F)
-    return _laplacian_from_cot(F, cot, len(V)), _mass_from_cot(V, F, cot, dblarea)
+    cot, dblarea, d = _corner_cotangents(V, F)
+    Vn, _ = normalized(V)
+    m = _mass_from_cot(Vn, F, cot, dblarea)
+    return _laplacian_from_cot(F, cot, len(V)), m, d
 
 
 def mass_matrix(V, F):
@@ -103,9 +123,9 @@ def mass_matrix(V, F):
     -------
     M : (n,n) scipy.sparse.dia_matrix, diagonal, positive on referenced vertices.
     """
-    V, F = _as_arrays(V, F)
-    cot, dblarea = _corner_cotangents(V, F)
-    return _mass_from_cot(V, F, cot, dblarea)
+    _, m, d = laplacian_and_unit_mass(V, F)
+    with np.errstate(over="ignore", under="ignore"):
+        return sp.diags((m * d) * d)
 
 
 def _mass_from_cot(V, F, cot, dblarea):
@@ -122,8 +142,7 @@ def _mass_from_cot(V, F, cot, dblarea):
     obtuse = np.stack([l2[:, k] > l2[:, (k + 1) % 3] + l2[:, (k + 2) % 3] for k in range(3)], axis=1)
     any_obtuse = obtuse.any(axis=1)
     share = np.where(any_obtuse[:, None], np.where(obtuse, 0.5, 0.25) * area[:, None], vor)
-    m = np.bincount(F.ravel(), weights=share.ravel(), minlength=n)
-    return sp.diags(m)
+    return np.bincount(F.ravel(), weights=share.ravel(), minlength=n)
 
 
 def adjacency(F, n):

@@ -55,6 +55,7 @@ import numpy as np
 
 from lqh.core.energy import DISCRETIZATIONS, ENERGIES, build_energy, check_choice
 from lqh.errors import InputError
+from lqh.core.geometry import row_norms
 from lqh.core.mesh import validate_mesh
 from lqh.core.fields import (GlobalField, LocalizedField, as_index_array, check_lam, check_positive, constraints,
                      free_vertices)
@@ -129,7 +130,7 @@ class DeformResult:
 
     @property
     def max_displacement(self):
-        return float(np.sqrt((self.U ** 2).sum(axis=1)).max()) if len(self.U) else 0.0
+        return float(row_norms(self.U).max()) if len(self.U) else 0.0
 
     def summary(self):
         """The JSON-ready facts of this result."""
@@ -238,6 +239,8 @@ class Deformer:
                 raise InputError(f"handle group {k} is empty")
         as_index_array("handles", np.concatenate(gs), n)      # no vertex in two groups
         self.groups = gs
+        if self.discretization == "consistent":           # the unit of length of the handles' components
+            self.scale = float(np.sqrt(self.E.area_at(np.concatenate(gs))))
         self.offsets = np.zeros((len(gs), self.dim))
         self.rotations = [None] * len(gs)
         if fixed is not None:
@@ -427,7 +430,7 @@ class Deformer:
                                  f"or several groups ({len(self.groups)} groups, {len(moving)} moving)")
             return self.offsets[0], np.ones(len(Dh)), 1.0
         # grouped: all handle displacements parallel?
-        size = float(np.sqrt((Dh ** 2).sum(axis=1)).max()) if len(Dh) else 0.0
+        size = float(row_norms(Dh).max()) if len(Dh) else 0.0
         if size == 0.0:
             return None, None, 0.0
         _, sv, Vt = np.linalg.svd(Dh, full_matrices=False)
@@ -468,6 +471,9 @@ class Deformer:
             return self._solve_group(lam)
         # one scalar field phi with values q; U = phi * vec
         lam_s = lam_scalar if lam_scalar is not None else (lam if mode == "field" else lam * self.scale / size)
+        if not np.isfinite(lam_s):
+            raise InputError(f"lam {lam:g} is too large for this drag: in the field's units (lam * "
+                             f"{self.scale / size:.3g}) it exceeds float64; use lam below {1e308 * size / self.scale:.3g}")
         phi, part, solved = self._phi(mode, q, lam_s)
         if not np.any(vec):                              # field mode, not dragged yet: nothing moves
             part = _Part(part.status, part.kkt, part.iterations, part.solver, part.message,
@@ -500,7 +506,7 @@ class Deformer:
             self._group = GroupSolver(self.E.Q, self.E.w)
         guess = None
         if self._group._warm is None or self._group._warm[0] != key:
-            norms = np.sqrt((Dh ** 2).sum(axis=1))
+            norms = row_norms(Dh)
             phi, _ = self._scalar("guess", norms, lam)           # support of the scalar field of the norms
             guess = np.flatnonzero(phi)
         self._group.should_stop = self.should_stop
@@ -580,7 +586,7 @@ class Deformer:
             # rotations or groups moving apart: locate lam on the scalar field of the handle displacement
             # lengths first (one cheap scalar solve per step), then correct it with the exact group solver
             Dh = self.handle_displacements()
-            norms = np.sqrt((Dh ** 2).sum(axis=1))
+            norms = row_norms(Dh)
             pmax = float(norms.max())
             qn = norms / pmax
 

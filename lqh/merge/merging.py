@@ -60,6 +60,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from lqh.errors import InputError, MeshError, SolverError
+from lqh.core.geometry import boundary_loops
 from lqh.core.mesh import Mesh, read_mesh, validate_mesh
 
 __all__ = ["merge", "MergeReport", "boundary_loops", "match_loops", "LoopMatch", "loop_lam_for_radius",
@@ -86,89 +87,6 @@ _RADIUS_PER_MISMATCH = 3.0
 # --------------------------------------------------------------------------
 # Boundary loops
 # --------------------------------------------------------------------------
-
-
-def boundary_loops(F, V=None, *, name="mesh"):
-    """Boundary loops of a triangle mesh, each in the direction of its faces.
-
-    A boundary half-edge is a directed face edge ``a -> b`` whose twin
-    ``b -> a`` belongs to no face. Each loop lists its vertices so that
-    consecutive ones are such half-edges (the interior lies to the left when
-    the faces are seen from their front). The loops are sorted by decreasing
-    length when ``V`` is given (ties, and ``V=None``, by smallest vertex);
-    each starts at its smallest vertex index.
-
-    Parameters
-    ----------
-    F : (m, 3) int array
-        Triangles.
-    V : (n, 3) float array, optional
-        Positions, used only to sort the loops by length.
-    name : str
-        Used in error messages ("source mesh", "target mesh").
-
-    Returns
-    -------
-    list of (k,) int64 arrays
-
-    Raises
-    ------
-    MeshError
-        If a vertex has more than one outgoing boundary half-edge (two loops
-        touch there) or the faces are not consistently oriented along the
-        boundary.
-
-    Examples
-    --------
-    >>> import lqh
-    >>> V, F = lqh.grid(3, 3)
-    >>> [loop.tolist() for loop in boundary_loops(F)]
-    [[0, 1, 2, 5, 8, 7, 6, 3]]
-    """
-    F = np.asarray(F, dtype=np.int64)
-    if F.size == 0:
-        return []
-    n = int(F.max()) + 1
-    he = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    key = he[:, 0] * n + he[:, 1]
-    twin = he[:, 1] * n + he[:, 0]
-    skey = np.sort(key)
-    pos = np.searchsorted(skey, twin)
-    pos[pos >= len(skey)] = 0
-    bnd = he[skey[pos] != twin]
-    if len(bnd) == 0:
-        return []
-    starts, counts = np.unique(bnd[:, 0], return_counts=True)
-    if np.any(counts > 1):
-        v = int(starts[counts > 1][0])
-        raise MeshError(f"{name}: boundary vertex {v} is shared by two boundary loops "
-                        "(a pinched boundary); split it before merging")
-    nxt = np.full(n, -1, dtype=np.int64)
-    nxt[bnd[:, 0]] = bnd[:, 1]
-    ends = np.zeros(n, dtype=np.int64)
-    np.add.at(ends, bnd[:, 1], 1)
-    if np.any(ends[bnd[:, 0]] != 1):
-        v = int(bnd[:, 0][ends[bnd[:, 0]] != 1][0])
-        raise MeshError(f"{name}: the faces around boundary vertex {v} are not consistently oriented")
-    seen = np.zeros(n, dtype=bool)
-    loops = []
-    for s in np.sort(bnd[:, 0]).tolist():
-        if seen[s]:
-            continue
-        loop = [s]
-        seen[s] = True
-        v = int(nxt[s])
-        while v != s:
-            loop.append(v)
-            seen[v] = True
-            v = int(nxt[v])
-        loops.append(np.array(loop, dtype=np.int64))
-    if V is not None:
-        V = np.asarray(V, dtype=np.float64)
-        lengths = [_loop_length(V[lp]) for lp in loops]
-        order = sorted(range(len(loops)), key=lambda i: (-round(lengths[i], 12), int(loops[i][0])))
-        loops = [loops[i] for i in order]
-    return loops
 
 
 def _loop_length(P):

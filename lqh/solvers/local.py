@@ -96,7 +96,7 @@ def _consistent_lam_factor(E, handles):
     """
     if E.discretization == "consistent":
         return np.ones(len(handles))
-    ratio = E.area / np.maximum(E.m[handles], 1e-300)
+    ratio = E.area_at(handles) / np.maximum(E.m[handles], 1e-300)
     return ratio ** 2 if E.energy == "biharmonic" else ratio
 
 
@@ -104,14 +104,14 @@ def support_radius(E, handles, p, lam):
     """Scaling-law estimate of the support radius (mesh units) around each handle."""
     K, k = _RADIUS_LAW[E.energy]
     lam_c = lam * _consistent_lam_factor(E, handles)
-    return K * (np.abs(p) / lam_c) ** (1.0 / k) * np.sqrt(E.area)
+    return K * (np.abs(p) / lam_c) ** (1.0 / k) * np.sqrt(E.area_at(handles))
 
 
 def lam_for_radius(E, handle, p, radius):
     """Inverse of :func:`support_radius`: the lam expected to give ``radius`` (mesh units)."""
     K, k = _RADIUS_LAW[E.energy]
     handles = np.atleast_1d(handle)
-    lam_c = np.abs(p) * (K * np.sqrt(E.area) / radius) ** k
+    lam_c = np.abs(p) * (K * np.sqrt(E.area_at(handles)) / radius) ** k
     return float(lam_c / _consistent_lam_factor(E, handles)[0])
 
 

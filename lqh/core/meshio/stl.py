@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from lqh.core.geometry import face_normals
 from lqh.core.meshio.text import CHUNK, FLOAT_CHARS, Text, Where, find_bad_token, fromstring, looks_binary
 
 
@@ -127,9 +128,7 @@ def chunks(V, F):
     for s in range(0, len(F), CHUNK):
         b = F[s:s + CHUNK]
         P = V[b]  # (k, 3, 3)
-        nrm = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
-        ln = np.linalg.norm(nrm, axis=1, keepdims=True)
-        nrm = np.divide(nrm, ln, out=np.zeros_like(nrm), where=ln > 0)
+        nrm = face_normals(V, b)
         vals = np.concatenate([nrm, P.reshape(-1, 9)], axis=1)
         yield ((facet * len(b)) % tuple(vals.ravel().tolist())).encode()
     yield b"endsolid lqh\n"

@@ -1,0 +1,215 @@
+"""The defects adversarial testing of every command found (issue 20), one test (or more) each.
+
+Each test states the case, runs the command as a user would (in-process through
+``lqh.cli.main.main``, or as a real process where signals or tracebacks
+matter), and checks the contract: one line and exit 2, or a certified correct
+answer; no traceback; no file replaced by a failed run; no temporary left.
+docs/reliability.md names these tests.
+"""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lqh
+from lqh.cli.main import main
+from lqh.core.energy import build_energy
+from lqh.deform.deformer import Deformer
+
+ROOT = Path(__file__).resolve().parents[1]
+V0, F0 = lqh.icosphere(2)                   # 162 vertices, 320 faces
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def one_line_error(err, prefix="lqh: error: "):
+    assert err.startswith(prefix), err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+
+
+def snapshot(folder):
+    """Every file in ``folder`` (names and bytes), to check that a failed run changed nothing."""
+    return {p.name: p.read_bytes() for p in sorted(Path(folder).iterdir()) if p.is_file()}
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. extreme coordinate scales: the same field, or a one-line refusal
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("scale", [1e80, 1e-80, 1e95, 1e-95])
+def test_field_is_the_same_at_extreme_scales(scale, tmp_path, capsys):
+    """An icosphere scaled by 1e80 used to give support 1, objective NaN and KKT 0 ("solved")."""
+    unit, big = tmp_path / "unit.obj", tmp_path / "big.obj"
+    lqh.write_mesh(unit, V0, F0)
+    lqh.write_mesh(big, V0 * scale, F0)
+    outs = []
+    for path, npy in ((unit, tmp_path / "u1.npy"), (big, tmp_path / "u2.npy")):
+        code, out, err = run(capsys, "field", path, "--handles", 0, "--lam", "1e4", "--json", "-o", npy)
+        assert code == 0 and err == "", err
+        outs.append((json.loads(out), np.load(npy)))
+    (r1, u1), (r2, u2) = outs
+    assert r1["support_size"] == 31 and r2["support_size"] == 31
+    assert np.isfinite(r2["objective"]) and abs(r2["objective"] - r1["objective"]) <= 1e-9 * r1["objective"]
+    assert np.array_equal(np.flatnonzero(u1), np.flatnonzero(u2))
+    assert np.abs(u1 - u2).max() <= 1e-9
+    # an independent check of the scaled field: the KKT conditions of the unit-scale energy
+    E = build_energy(V0, F0)
+    free = np.setdiff1d(np.arange(len(V0)), [0])
+    g = 2 * (E.Q @ u2)
+    lw = 1e4 * E.w
+    nz = u2 != 0
+    r = np.where(nz, np.abs(g + lw * np.sign(u2)) / lw, np.maximum(np.abs(g) - lw, 0) / lw)[free]
+    assert r.max() <= 1e-6
+
+
+@pytest.mark.parametrize("scale", [1e-150, 1e-200, 1e150, 1e200])
+@pytest.mark.parametrize("command", ["field", "deform"])
+def test_scales_beyond_float64_areas_are_refused_in_one_line(scale, command, tmp_path, capsys):
+    """At 1e-150 field ended in an OSQPException traceback, and deform said "lam ... got nan"."""
+    mesh = tmp_path / "m.obj"
+    lqh.write_mesh(mesh, V0 * scale, F0)
+    out = tmp_path / ("out.npy" if command == "field" else "out.obj")
+    out.write_bytes(b"old")
+    args = (["--handles", 0] if command == "field" else ["--handle", 0, "--offset", 0, 0, scale * 0.1])
+    before = snapshot(tmp_path)
+    code, _, err = run(capsys, command, mesh, *args, "-o", out)
+    assert code == 2
+    one_line_error(err)
+    assert "bounding-box diagonal" in err and "rescale the mesh" in err
+    assert snapshot(tmp_path) == before
+
+
+@pytest.mark.parametrize("mode", ["paper", "grouped"])
+def test_deform_is_the_same_at_extreme_scales(mode):
+    """deform --mode paper --lam 1e3 of a mesh scaled by 1e80 used to solve "nothing" and not move."""
+    off = np.array([0.0, 0.0, 0.1])
+    Us = []
+    for s in (1.0, 1e80, 1e-80):
+        d = Deformer(V0 * s, F0, mode=mode)
+        d.set_handles([[5]])
+        d.move(0, off * s)
+        res = d.deform(lam=1e3 if mode == "paper" else None, radius=None if mode == "paper" else 0.25)
+        assert res.ok and res.moved_vertices > 1
+        Us.append(res.U / s)
+    for U in Us[1:]:
+        assert np.array_equal(np.flatnonzero(np.any(U, axis=1)), np.flatnonzero(np.any(Us[0], axis=1)))
+        assert np.abs(U - Us[0]).max() <= 1e-9 * np.abs(Us[0]).max()
+
+
+def test_face_areas_and_operators_do_not_overflow():
+    from lqh.core.geometry import face_areas
+    from lqh.core.operators import cotangent_laplacian, mass_matrix
+    a1 = face_areas(V0, F0)
+    L1, M1 = cotangent_laplacian(V0, F0), mass_matrix(V0, F0).diagonal()
+    for s in (1e-150, 1e150):
+        assert np.allclose(face_areas(V0 * s, F0) / s / s, a1, rtol=1e-12)
+        assert abs(cotangent_laplacian(V0 * s, F0) - L1).max() <= 1e-12 * abs(L1).max()
+        assert np.allclose(mass_matrix(V0 * s, F0).diagonal() / s / s, M1, rtol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# 7. messages that say what happened
+# ---------------------------------------------------------------------------------------------
+
+
+def test_lam_too_large_for_the_drag_names_the_users_value(tmp_path, capsys):
+    """deform --lam 1e308 said "lam must be positive and finite, got inf", a value never given."""
+    mesh = tmp_path / "m.obj"
+    lqh.write_mesh(mesh, V0, F0)
+    code, _, err = run(capsys, "deform", mesh, "--handle", 0, "--offset", 1, 0, 0, "--lam", "1e308",
+                       "-o", tmp_path / "o.obj")
+    assert code == 2
+    one_line_error(err)
+    assert "lam 1e+308 is too large" in err and "inf" not in err
+    assert not (tmp_path / "o.obj").exists()
+
+
+def test_a_face_with_a_huge_vertex_is_not_called_zero_area():
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1e300, 0], [1, 1, 0.0]])
+    F = np.array([[0, 1, 2], [1, 3, 2]])
+    with pytest.raises(lqh.MeshError) as e:
+        lqh.validate_mesh(V, F)
+    msg = str(e.value)
+    assert "near-zero area" in msg and "= 1e-300" in msg and "has zero area" not in msg
+
+
+def test_cli_help_says_one_value_applies_to_every_handle(capsys):
+    with pytest.raises(SystemExit):
+        main(["field", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "one value applies to every handle" in text
+
+
+# ---------------------------------------------------------------------------------------------
+# 9. no noise on a successful run
+# ---------------------------------------------------------------------------------------------
+
+
+def test_huge_offsets_print_no_warnings_and_a_finite_displacement(tmp_path):
+    """Offsets of 1e200 printed numpy RuntimeWarnings and "max displacement inf"."""
+    mesh = tmp_path / "m.obj"
+    lqh.write_mesh(mesh, V0, F0)
+    p = subprocess.run([sys.executable, "-m", "lqh", "deform", str(mesh), "--handle", "0", "--offset", "1e200",
+                        "0", "0", "-o", str(tmp_path / "o.obj"), "--json"],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0 and p.stderr == "", p.stderr
+    res = json.loads(p.stdout)
+    assert res["status"] == "solved" and res["max_displacement"] == pytest.approx(1e200, rel=1e-12)
+
+
+def test_max_displacement_and_drag_size_do_not_overflow():
+    d = Deformer(V0, F0)
+    d.set_handles([[0]])
+    d.move(0, [1e200, 1e200, 0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = d.deform(radius=0.25)
+    assert res.ok and res.max_displacement == pytest.approx(np.sqrt(2) * 1e200, rel=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# 10. each component normalised by its own area
+# ---------------------------------------------------------------------------------------------
+
+
+def _with_far_component(V, F, size):
+    far = V * size + np.array([100.0, 0, 0])
+    return np.vstack([V, far]), np.vstack([F, F + len(V)])
+
+
+@pytest.mark.parametrize("energy", ["biharmonic", "harmonic"])
+@pytest.mark.parametrize("size", [0.1, 10.0])
+def test_a_distant_component_does_not_change_the_field(energy, size):
+    lam = 3e3 if energy == "biharmonic" else 30.0
+    ref = lqh.LocalizedField(V0, F0, energy).solve([0, 7], [1.0, -0.5], lam=lam)
+    V2, F2 = _with_far_component(V0, F0, size)
+    res = lqh.LocalizedField(V2, F2, energy).solve([0, 7], [1.0, -0.5], lam=lam)
+    assert ref.ok and res.ok and 2 < ref.support.size < len(V0)
+    assert np.all(res.u[len(V0):] == 0)
+    assert np.array_equal(np.flatnonzero(res.u[:len(V0)]), np.flatnonzero(ref.u))
+    assert np.abs(res.u[:len(V0)] - ref.u).max() <= 1e-9
+
+
+@pytest.mark.parametrize("size", [0.1, 10.0])
+def test_a_distant_component_does_not_change_the_deformation(size):
+    def drag(V, F):
+        d = Deformer(V, F)
+        d.set_handles([[0]])
+        d.move(0, [0, 0, 0.2])
+        return d.deform(lam=2e2)
+    ref = drag(V0, F0)
+    res = drag(*_with_far_component(V0, F0, size))
+    assert ref.ok and res.ok
+    assert np.abs(res.U[:len(V0)] - ref.U).max() <= 1e-9 and not res.U[len(V0):].any()
