@@ -213,3 +213,180 @@ def test_a_distant_component_does_not_change_the_deformation(size):
     res = drag(*_with_far_component(V0, F0, size))
     assert ref.ok and res.ok
     assert np.abs(res.U[:len(V0)] - ref.U).max() <= 1e-9 and not res.U[len(V0):].any()
+
+
+# ---------------------------------------------------------------------------------------------
+# 2, 3. write failures: one line, exit 2, and every output of the command untouched
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def sphere(tmp_path):
+    mesh = tmp_path / "in" / "m.obj"
+    mesh.parent.mkdir()
+    lqh.write_mesh(mesh, V0, F0)
+    return mesh
+
+
+def _refuse_folder(monkeypatch, folder, err):
+    """Make creating any file in ``folder`` fail with ``err`` (a read-only folder, as for a non-root user)."""
+    import lqh.core.atomic as atomic
+    real = atomic.tempfile.mkstemp
+
+    def mkstemp(*args, dir=None, **kw):
+        if dir is not None and Path(dir).resolve() == Path(folder).resolve():
+            raise err
+        return real(*args, dir=dir, **kw)
+    monkeypatch.setattr(atomic.tempfile, "mkstemp", mkstemp)
+
+
+def _full_disk_on(monkeypatch, name):
+    """Make writing a file whose name contains ``name`` fail midway with ENOSPC, after some bytes."""
+    import io
+    import lqh.core.atomic as atomic
+    real_fdopen = os.fdopen
+
+    class Full(io.FileIO):
+        def write(self, b):
+            raise OSError(28, "No space left on device")
+
+    def fdopen(fd, mode="r", *a, **kw):
+        path = os.readlink(f"/proc/self/fd/{fd}") if os.path.exists(f"/proc/self/fd/{fd}") else ""
+        if name in os.path.basename(path):
+            return Full(fd, "wb")
+        return real_fdopen(fd, mode, *a, **kw)
+    monkeypatch.setattr(atomic.os, "fdopen", fdopen)
+
+
+@pytest.mark.parametrize("failure", ["read-only folder", "full disk"])
+def test_deform_failed_field_out_leaves_the_mesh_output_untouched(failure, sphere, tmp_path, capsys, monkeypatch):
+    """--field-out into a read-only folder (or a full disk) used to replace -o out.obj, with a traceback."""
+    out_dir, ro = tmp_path / "out", tmp_path / "ro"
+    out_dir.mkdir(), ro.mkdir()
+    (out_dir / "out.obj").write_bytes(b"old mesh\n")
+    (ro / "u.npy").write_bytes(b"old field")
+    if failure == "read-only folder":
+        _refuse_folder(monkeypatch, ro, PermissionError(13, "Permission denied"))
+    else:
+        _full_disk_on(monkeypatch, "u.npy")
+    before = (snapshot(out_dir), snapshot(ro))
+    code, _, err = run(capsys, "deform", sphere, "--handle", 5, "--offset", 0.01, 0, 0,
+                       "-o", out_dir / "out.obj", "--field-out", ro / "u.npy")
+    assert code == 2
+    one_line_error(err)
+    assert f"cannot write {ro / 'u.npy'}" in err
+    assert (snapshot(out_dir), snapshot(ro)) == before          # nothing replaced, no temporary left
+
+
+@pytest.mark.parametrize("failure", ["read-only folder", "full disk"])
+def test_field_write_errors_are_one_line(failure, sphere, tmp_path, capsys, monkeypatch):
+    """lqh field -o into a read-only folder or onto a full disk was a PermissionError/OSError traceback."""
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    (out_dir / "u.npy").write_bytes(b"old field")
+    if failure == "read-only folder":
+        _refuse_folder(monkeypatch, out_dir, PermissionError(13, "Permission denied"))
+    else:
+        _full_disk_on(monkeypatch, "u.npy")
+    before = snapshot(out_dir)
+    code, _, err = run(capsys, "field", sphere, "--handles", 0, "-o", out_dir / "u.npy")
+    assert code == 2
+    one_line_error(err)
+    assert f"cannot write {out_dir / 'u.npy'}" in err
+    assert snapshot(out_dir) == before
+
+
+def _mount(folder, options):
+    folder.mkdir(exist_ok=True)
+    p = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)], capture_output=True)
+    if p.returncode:
+        pytest.skip(f"cannot mount a tmpfs here ({p.stderr.decode().strip()})")
+    return folder
+
+
+@pytest.fixture
+def small_tmpfs(tmp_path):
+    if os.geteuid() != 0:
+        pytest.skip("mounting a small tmpfs needs root")
+    mounts = []
+
+    def make(name, options):
+        mounts.append(_mount(tmp_path / name, options))
+        return mounts[-1]
+    yield make
+    for m in mounts:
+        subprocess.run(["umount", str(m)], capture_output=True)
+
+
+def test_real_full_disk_and_read_only_folder(small_tmpfs, sphere, tmp_path):
+    """The same cases on a real 64 kB tmpfs and a real read-only tmpfs, through a real process."""
+    big = tmp_path / "big.obj"
+    lqh.write_mesh(big, *lqh.icosphere(5))                    # 10242 vertices: an 82 kB field
+    full = small_tmpfs("full", "size=64k")
+    ro = small_tmpfs("ro", "ro,size=64k")
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    (out_dir / "out.obj").write_bytes(b"old mesh\n")
+    cases = [
+        (["field", big, "--handles", 0, "--lam", "1e5", "-o", full / "u.npy"], full / "u.npy"),
+        (["deform", big, "--handle", 5, "--offset", 0.01, 0, 0, "-o", out_dir / "out.obj",
+          "--field-out", full / "u.npy"], full / "u.npy"),
+        (["field", big, "--handles", 0, "-o", ro / "u.npy"], ro / "u.npy"),
+        (["deform", sphere, "--handle", 5, "--offset", 0.01, 0, 0, "-o", out_dir / "out.obj",
+          "--field-out", ro / "u.npy"], ro / "u.npy"),
+    ]
+    for argv, bad in cases:
+        before = (snapshot(out_dir), snapshot(full), snapshot(ro))
+        p = subprocess.run([sys.executable, "-m", "lqh", *map(str, argv)], capture_output=True, text=True,
+                           timeout=600, cwd=ROOT)
+        assert p.returncode == 2, p.stderr
+        one_line_error(p.stderr)
+        assert f"cannot write {bad}" in p.stderr
+        assert (snapshot(out_dir), snapshot(full), snapshot(ro)) == before
+
+
+# ---------------------------------------------------------------------------------------------
+# 8. SIGTERM during a write leaves no temporary file and the old output
+# ---------------------------------------------------------------------------------------------
+
+_SLOW_WRITE = """
+import sys, time
+from pathlib import Path
+import lqh.core.meshio as meshio
+real = meshio.WRITERS[".obj"]
+def slow(V, F):
+    it = real(V, F)
+    yield next(it)
+    Path(sys.argv[1]).write_text("writing")       # the temporary file exists now
+    time.sleep(60)
+    yield from it
+meshio.WRITERS[".obj"] = slow
+from lqh.cli.main import main
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+@pytest.mark.parametrize("with_field_out", [False, True])
+def test_sigterm_during_a_write_leaves_no_temporary(with_field_out, sphere, tmp_path):
+    """SIGTERM left .NAME.XXXX.tmp beside the output; SIGINT already cleaned up."""
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    (out_dir / "out.obj").write_bytes(b"old mesh\n")
+    (out_dir / "u.npy").write_bytes(b"old field")
+    marker = tmp_path / "marker"
+    argv = ["deform", sphere, "--handle", 5, "--offset", 0.01, 0, 0, "-o", out_dir / "out.obj"]
+    if with_field_out:
+        argv += ["--field-out", out_dir / "u.npy"]
+    before = snapshot(out_dir)
+    p = subprocess.Popen([sys.executable, "-c", _SLOW_WRITE, str(marker), *map(str, argv)], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not marker.exists() and p.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert marker.exists(), p.communicate()[1]
+    assert any(f.name.startswith(".out.obj.") for f in out_dir.iterdir())      # mid-write
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == -signal.SIGTERM, err
+    assert "Traceback" not in err
+    assert snapshot(out_dir) == before                                          # old files, no .tmp

@@ -2,7 +2,9 @@
 
 Each ``--handle`` group pairs with the ``--offset`` (and optional
 ``--rotate``) that follows it on the command line. Errors are one line with
-exit status 2, and nothing is written; an uncertified solve writes the
+exit status 2, and nothing is written (both outputs are checked before the
+solve, and written to temporaries that replace ``-o`` and ``--field-out``
+together, only when both writes succeeded); an uncertified solve writes the
 result, warns on stderr and exits with status 1; a failed solve writes
 nothing, warns and exits with status 1.
 """
@@ -85,7 +87,7 @@ def _groups(events):
 
 
 def cmd_deform(args):
-    from lqh.core.atomic import check_output_path, save_npy
+    from lqh.core.atomic import atomic_outputs, check_output_path, save_npy
     from lqh.deform.deformer import Deformer, rotation_matrix
     from lqh.core.mesh import SUPPORTED_EXTENSIONS, read_mesh, write_mesh
     from pathlib import Path
@@ -110,9 +112,10 @@ def cmd_deform(args):
     res = d.deform(lam=args.lam, radius=args.radius)
     failed = res.status == "failed"
     if not failed:                          # a failed solve has no deformation to write
-        write_mesh(args.output, res.V, mesh.F)
-        if args.field_out:
-            save_npy(args.field_out, np.ascontiguousarray(res.U, dtype=np.float64))
+        with atomic_outputs():              # both outputs are replaced, or neither
+            write_mesh(args.output, res.V, mesh.F)
+            if args.field_out:
+                save_npy(args.field_out, np.ascontiguousarray(res.U, dtype=np.float64))
     out = {"n_vertices": int(len(mesh.V)), "n_faces": int(len(mesh.F)), "energy": args.energy,
            "discretization": args.discretization, **res.summary()}
     if args.json:

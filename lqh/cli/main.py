@@ -145,6 +145,10 @@ def main(argv=None):
     except LqhError as exc:
         print(f"lqh: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:                  # the system refused a file operation: still one line
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"lqh: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("lqh: interrupted", file=sys.stderr)
         return 130

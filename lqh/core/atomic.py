@@ -53,7 +53,8 @@ def current_umask() -> int:
 
 
 def check_output_path(path, inputs=()):
-    """Raise InputError unless ``path``'s folder exists, ``path`` is not a folder,
+    """Raise InputError unless ``path``'s folder exists and is writable, ``path`` is not a folder
+    or another special file,
     and it is none of the files in ``inputs`` (a command never writes over what it reads)."""
     p = Path(path)
     if p.is_dir():
@@ -61,6 +62,10 @@ def check_output_path(path, inputs=()):
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
         raise InputError(f"output folder does not exist: {parent}")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"cannot write {path}: the folder {parent} is not writable")
+    if p.exists() and not p.is_file():
+        raise InputError(f"cannot write {path}: it is not a regular file")
     for src in inputs:
         if _same_file(p, Path(src)):
             raise InputError(f"output {path} would overwrite {src}: choose another output path")
