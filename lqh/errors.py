@@ -23,3 +23,7 @@ class SolverError(LqhError, RuntimeError):
 
 class Cancelled(LqhError):
     """A solve stopped early because its caller no longer wants it (a newer request superseded it)."""
+
+
+class MeshWarning(UserWarning):
+    """A mesh file was read, but part of it was ignored (the message says which lines)."""

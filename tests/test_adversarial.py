@@ -390,3 +390,125 @@ def test_sigterm_during_a_write_leaves_no_temporary(with_field_out, sphere, tmp_
     assert p.returncode == -signal.SIGTERM, err
     assert "Traceback" not in err
     assert snapshot(out_dir) == before                                          # old files, no .tmp
+
+
+# ---------------------------------------------------------------------------------------------
+# 4. byte-order marks and odd leading characters: never a silently shifted index
+# ---------------------------------------------------------------------------------------------
+
+BOM = b"\xef\xbb\xbf"
+
+
+def _obj_bytes(V, F, extra_vertices=0):
+    lines = [f"v {x!r} {y!r} {z!r}" for x, y, z in V.tolist()]
+    lines += [f"v {i} 0 0" for i in range(extra_vertices)]            # unreferenced, at the end
+    lines += ["f " + " ".join(str(i + 1) for i in f) for f in F.tolist()]
+    return ("\n".join(lines) + "\n").encode()
+
+
+def test_a_utf8_bom_does_not_shift_obj_vertices(tmp_path, capsys):
+    """The BOM-prefixed first 'v' line was dropped: every index shifted by one and, with unreferenced
+    trailing vertices, deform exited 0 with a scrambled mesh."""
+    plain, bom = tmp_path / "plain.obj", tmp_path / "bom.obj"
+    plain.write_bytes(_obj_bytes(V0, F0, extra_vertices=2))
+    bom.write_bytes(BOM + _obj_bytes(V0, F0, extra_vertices=2))
+    a, b = lqh.read_mesh(plain), lqh.read_mesh(bom)
+    assert np.array_equal(a.V, b.V) and np.array_equal(a.F, b.F)
+    outs = []
+    for src in (plain, bom):
+        out = tmp_path / f"out_{src.stem}.obj"
+        code, _, err = run(capsys, "deform", src, "--handle", 5, "--offset", 0, 0, 0.1, "-o", out)
+        assert code == 0 and err == "", err
+        outs.append(lqh.read_mesh(out))
+    assert np.array_equal(outs[0].V, outs[1].V) and np.array_equal(outs[0].F, outs[1].F)
+
+
+@pytest.mark.parametrize("ext", ["off", "ply", "stl"])
+def test_a_utf8_bom_is_skipped_in_every_text_format(ext, tmp_path):
+    plain = tmp_path / f"plain.{ext}"
+    lqh.write_mesh(plain, V0, F0)
+    data = plain.read_bytes()
+    if ext == "ply":                                   # the ascii flavour: the writer's PLY is binary
+        body = "\n".join(" ".join(repr(x) for x in v) for v in V0.tolist()) + "\n"
+        body += "\n".join("3 " + " ".join(map(str, f)) for f in F0.tolist()) + "\n"
+        data = (f"ply\nformat ascii 1.0\nelement vertex {len(V0)}\nproperty double x\nproperty double y\n"
+                f"property double z\nelement face {len(F0)}\nproperty list uchar int vertex_indices\n"
+                f"end_header\n" + body).encode()
+        plain.write_bytes(data)
+    bom = tmp_path / f"bom.{ext}"
+    bom.write_bytes(BOM + data)
+    a, b = lqh.read_mesh(plain), lqh.read_mesh(bom)
+    assert np.array_equal(a.V, b.V) and np.array_equal(a.F, b.F)
+
+
+@pytest.mark.parametrize("prefix, what", [
+    (b"\xc2\xa0", "U+00A0"),                      # a no-break space before 'v'
+    (b"\xe2\x80\x8b", "U+200B"),                  # a zero-width space
+    (BOM, "U+FEFF"),                              # a BOM in the middle (two files concatenated)
+    (b"V", "lower case"),                         # upper-case keyword: 'VV 1 2 3' below is 'V' + 'V ...'
+])
+def test_odd_leading_characters_are_an_error_naming_the_line(prefix, what, tmp_path, capsys):
+    lines = _obj_bytes(V0, F0).split(b"\n")
+    k = 7                                              # the 8th vertex line
+    lines[k] = (prefix + lines[k][1:]) if prefix == b"V" else prefix + lines[k]
+    path = tmp_path / "odd.obj"
+    path.write_bytes(b"\n".join(lines))
+    out = tmp_path / "o.obj"
+    code, _, err = run(capsys, "deform", path, "--handle", 5, "--offset", 0, 0, 0.1, "-o", out)
+    assert code == 2
+    one_line_error(err)
+    assert f"line {k + 1}:" in err and what in err and "looks like data" in err
+    assert not out.exists()
+
+
+def test_unknown_keywords_are_one_warning_line_with_count_and_first_line(tmp_path, capsys):
+    lines = _obj_bytes(V0, F0).split(b"\n")
+    lines.insert(3, b"weird 1 2 3")
+    lines.insert(10, b"weird 4")
+    lines.insert(0, b"o sphere")                       # a known statement: no word about it
+    path = tmp_path / "w.obj"
+    path.write_bytes(b"\n".join(lines))
+    code, _, err = run(capsys, "field", path, "--handles", 0)
+    assert code == 0
+    assert err.count("\n") == 1 and err.startswith("lqh: warning: "), err
+    assert "'weird' (2 lines, first on line 5)" in err and "sphere" not in err
+    assert np.array_equal(lqh.read_mesh(path).V, V0)
+
+
+# ---------------------------------------------------------------------------------------------
+# 5. special files: refused at once, never read
+# ---------------------------------------------------------------------------------------------
+
+_READ = """
+import resource, sys
+resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))   # a guard for this test, not for lqh
+from lqh.cli.main import main
+sys.exit(main(["field", sys.argv[1], "--handles", "0"]))
+"""
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero", "dev-null"])
+def test_special_files_are_refused_in_one_line(kind, tmp_path):
+    """A FIFO hung forever; a symlink to /dev/zero was read until the kernel killed the process."""
+    path = tmp_path / "m.obj"
+    if kind == "fifo":
+        os.mkfifo(path)
+    else:
+        os.symlink("/dev/zero" if kind == "dev-zero" else "/dev/null", path)
+    try:
+        p = subprocess.run([sys.executable, "-c", _READ, str(path)], capture_output=True, text=True,
+                           timeout=60, cwd=ROOT)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"reading a {kind} did not return within 60 s")
+    assert p.returncode == 2, p.stderr
+    one_line_error(p.stderr)
+    assert "not a regular file" in p.stderr
+
+
+def test_an_output_that_is_a_device_is_refused(sphere, tmp_path, capsys):
+    out = tmp_path / "o.npy"
+    os.symlink("/dev/null", out)
+    code, _, err = run(capsys, "field", sphere, "--handles", 0, "-o", out)
+    assert code == 2
+    one_line_error(err)
+    assert "not a regular file" in err and os.path.islink(out)

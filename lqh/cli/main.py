@@ -14,11 +14,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
 
 import numpy as np
 
 from lqh.cli import deform as cli_deform, figures as cli_figures, merge as cli_merge
-from lqh.errors import InputError, LqhError
+from lqh.errors import InputError, LqhError, MeshWarning
 
 
 class _Parser(argparse.ArgumentParser):
@@ -123,6 +124,17 @@ def _add_bench(sub):
 _COMMAND_MODULES = (cli_deform, cli_merge, cli_figures)
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    """lqh's own warnings (an ignored part of a mesh file) as one line; others as Python prints them."""
+    if issubclass(category, MeshWarning):
+        print(f"lqh: warning: {message}", file=sys.stderr)
+    else:
+        _SHOW_WARNING(message, category, filename, lineno, file, line)
+
+
+_SHOW_WARNING = warnings.showwarning
+
+
 def build_parser():
     parser = _Parser(prog="lqh", description="Localized quasi-(bi)harmonic fields: fields, deformation, merging.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -140,7 +152,8 @@ def main(argv=None):
     # a one-shot command: numba's start-up (~1.5 s) costs more than it saves over a solve or two
     impl = "numba" if args.command == "bench" else "numpy"
     try:
-        with kernels.using(impl):
+        with kernels.using(impl), warnings.catch_warnings():
+            warnings.showwarning = _one_line_warning
             return args.func(args)
     except LqhError as exc:
         print(f"lqh: error: {exc}", file=sys.stderr)

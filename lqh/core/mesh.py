@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import stat
 import weakref
 from dataclasses import dataclass
 from functools import cached_property
@@ -495,6 +496,14 @@ def check_memory(need: float, what: str) -> None:
                         f"(MemAvailable in {MEMINFO}); use a smaller mesh or free some memory")
 
 
+def _special_kind(mode: int) -> str:
+    for test, what in ((stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return what
+    return "a special file"
+
+
 def read_mesh(path, *, validate: bool = True) -> Mesh:
     """Read a triangle mesh from an OBJ, OFF, PLY or STL file.
 
@@ -521,8 +530,13 @@ def read_mesh(path, *, validate: bool = True) -> Mesh:
 
     Notes
     -----
-    OBJ: ``v`` and ``f`` lines are read (``i``, ``i/j``, ``i/j/k``, ``i//k``
-    and negative relative indices); everything else is ignored. OFF: comments
+    Only regular files are read (a FIFO or a device is refused). A UTF-8
+    byte-order mark at the start of a text file is skipped. OBJ: ``v`` and
+    ``f`` lines are read (``i``, ``i/j``, ``i/j/k``, ``i//k`` and negative
+    relative indices); the other OBJ statements are ignored, an unknown
+    keyword is a :class:`~lqh.errors.MeshWarning` (count and first line), and
+    a line that looks like data but is not a ``v``/``f`` line (``V 1 2 3``, a
+    keyword behind a no-break space, bare numbers) is an error. OFF: comments
     and the counts on the header line are tolerated; extra columns (colours)
     are ignored. PLY: ascii, binary little and big endian, any extra
     properties; the ``face`` element needs a ``vertex_indices`` (or
@@ -542,9 +556,12 @@ def read_mesh(path, *, validate: bool = True) -> Mesh:
         what = f"unknown mesh file extension {ext!r}" if ext else "no file extension"
         raise MeshError(f"{name}: {what}; supported: {_SUPPORTED}")
     try:
-        size = p.stat().st_size
+        st = p.stat()
     except OSError as e:
         raise MeshError(f"{name}: cannot read the file ({e.strerror or e})") from None
+    if not stat.S_ISREG(st.st_mode):      # a FIFO would block, /dev/zero never ends (and st_size is 0)
+        raise MeshError(f"{name}: is {_special_kind(st.st_mode)}, not a regular file")
+    size = st.st_size
     if size:
         kind = "binary" if ext in (".ply", ".stl") else "text"
         check_memory(size * _READ_BYTES_PER_FILE_BYTE[kind], f"{name}: reading this {_gb(size)} file")

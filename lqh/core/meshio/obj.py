@@ -6,11 +6,13 @@ falls back to the general token reader, which also explains every error.
 from __future__ import annotations
 
 import re
+import warnings
 
 import numpy as np
 
+from lqh.errors import MeshError, MeshWarning
 from lqh.core.meshio.text import (
-    CHUNK, FLOAT_CHARS, INT_CHARS, Text, Where, bad_number, fan, find_bad_token, fromstring,
+    BOM, CHUNK, FLOAT_CHARS, INT_CHARS, Text, Where, bad_number, fan, find_bad_token, fromstring,
     join_lines, line_table, looks_binary, show, skeleton, whitespace,
 )
 
@@ -103,9 +105,87 @@ def fast(data: bytes, where: Where):
     return V, F
 
 
+#: OBJ statements that carry no triangle geometry: read_mesh ignores them without a word.
+KNOWN_KEYWORDS = frozenset(
+    b"vt vn vp g o s usemtl mtllib l p cstype deg bmat step curv curv2 surf parm trim hole scrv sp end "
+    b"con mg bevel c_interp d_interp lod maplib usemap shadow_obj trace_obj ctech stech call csh".split())
+
+
+def _looks_like_data(tok: bytes) -> bool:
+    """A first token that is a vertex or face keyword in disguise (BOM, no-break space, upper case) or a number."""
+    core = bytes(b for b in tok if 33 <= b < 127).lower()
+    if core in (b"v", b"f", b"vt", b"vn", b"vp"):
+        return True
+    try:
+        float(tok)
+    except ValueError:
+        return False
+    return True
+
+
+def check_keywords(data: bytes, where: Where, warn: bool = True) -> None:
+    """Refuse lines that look like data but are not ``v``/``f`` lines; warn about unknown keywords.
+
+    A line is never dropped silently: ``V 1 2 3``, a vertex line behind a
+    byte-order mark or a no-break space, or a line of bare numbers is an
+    error naming its line; an unknown keyword (not in :data:`KNOWN_KEYWORDS`)
+    is a :class:`~lqh.errors.MeshWarning` with its count and first line.
+    """
+    ls, le = line_table(data)
+    if len(ls) == 0:
+        return
+    a = np.frombuffer(data, dtype=np.uint8)
+    at = lambda pos: np.where(pos < len(a), a[np.minimum(pos, len(a) - 1)], 10)  # noqa: E731
+    c0, c1, c2 = a[ls], at(ls + 1), at(ls + 2)
+    sep = lambda c: (c == 32) | ((c >= 9) & (c <= 13)) | (c == 35)  # noqa: E731
+    known = (c0 == 35) | (c0 == 10) | (c0 == 13) | (ls == le)
+    known |= ((c0 == ord("v")) | (c0 == ord("f"))) & sep(c1)
+    known |= (c0 == ord("v")) & ((c1 == ord("t")) | (c1 == ord("n")) | (c1 == ord("p"))) & sep(c2)
+    rest = np.flatnonzero(~known)
+    unknown: dict[bytes, list] = {}
+    for i in rest.tolist():
+        text = data[ls[i]:le[i]]
+        if i > 0 and data[ls[i - 1]:le[i - 1]].rstrip().endswith(b"\\"):
+            continue                                   # the continuation of the line above
+        toks = text.split(b"#", 1)[0].split()
+        if not toks:
+            continue                                   # blank, or a comment after spaces
+        tok = toks[0]
+        if tok in KNOWN_KEYWORDS or tok in (b"v", b"f"):
+            continue
+        if _looks_like_data(tok):
+            shown = tok.decode("utf-8", "replace")
+            odd = "".join(ch for ch in shown if not (33 <= ord(ch) < 127))
+            why = (f"starts with {', '.join(f'U+{ord(ch):04X}' for ch in dict.fromkeys(odd))} before its keyword"
+                   if odd else "is not an OBJ statement (OBJ keywords are lower case: 'v', 'f')")
+            raise where.err(f"line {i + 1}: {show(text.strip())} looks like data but {why}; "
+                            "fix the line (it would be skipped and shift every vertex index after it)")
+        entry = unknown.setdefault(tok, [0, i + 1])
+        entry[0] += 1
+    if unknown and warn:
+        parts = [f"{show(k)} ({n} line{'s' if n > 1 else ''}, first on line {first})"
+                 for k, (n, first) in sorted(unknown.items(), key=lambda kv: kv[1][1])[:5]]
+        more = f" and {len(unknown) - 5} more" if len(unknown) > 5 else ""
+        warnings.warn(MeshWarning(f"{where.name or 'OBJ'}: ignored lines with unknown keywords: "
+                                  f"{', '.join(parts)}{more}"), stacklevel=2)
+
+
 def read(data: bytes, where: Where):
     if looks_binary(data):
         raise where.err("the file looks like binary data, not a text OBJ file")
+    if data.startswith(BOM):
+        data = data[len(BOM):]                         # a UTF-8 byte-order mark is not part of the first line
+    try:
+        V, F = _read_lines(data, where)
+    except MeshError:
+        if re.search(rb"(?:^|\n)v[ \t]", data):
+            check_keywords(data, where, warn=False)    # a disguised line is the cause: say so instead
+        raise
+    check_keywords(data, where)
+    return V, F
+
+
+def _read_lines(data: bytes, where: Where):
     fast_ = fast(data, where)
     if fast_ is not None:
         return fast_

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from lqh.core.meshio.text import (
-    CHUNK, FLOAT_CHARS, INT_CHARS, Text, Where, fan, find_bad_token, fromstring, gather_offsets,
+    BOM, CHUNK, FLOAT_CHARS, INT_CHARS, Text, Where, fan, find_bad_token, fromstring, gather_offsets,
     line_table, looks_binary, num, show, skeleton,
 )
 
@@ -72,6 +72,8 @@ def fast(data: bytes, where: Where):
 def read(data: bytes, where: Where):
     if looks_binary(data):
         raise where.err("the file looks like binary data; only text OFF files are supported")
+    if data.startswith(BOM):
+        data = data[len(BOM):]                         # a UTF-8 byte-order mark is not part of the header
     fast_ = fast(data, where)
     if fast_ is not None:
         return fast_

@@ -7,7 +7,7 @@ import struct
 
 import numpy as np
 
-from lqh.core.meshio.text import CHUNK, Text, Where, bad_number, fan, fromstring, gather_offsets, num, show
+from lqh.core.meshio.text import BOM, CHUNK, Text, Where, bad_number, fan, fromstring, gather_offsets, num, show
 
 
 _PLY_TYPES = {
@@ -85,6 +85,8 @@ def _ply_header(data: bytes, where: Where):
 
 
 def read(data: bytes, where: Where):
+    if data.startswith(BOM + b"ply"):
+        data = data[len(BOM):]                         # a UTF-8 byte-order mark before the magic line
     fmt, elements, body_start = _ply_header(data, where)
     byname = {el.name: el for el in elements}
     vert = byname.get("vertex")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from lqh.core.geometry import face_normals
-from lqh.core.meshio.text import CHUNK, FLOAT_CHARS, Text, Where, find_bad_token, fromstring, looks_binary
+from lqh.core.meshio.text import BOM, CHUNK, FLOAT_CHARS, Text, Where, find_bad_token, fromstring, looks_binary
 
 
 
@@ -35,6 +35,9 @@ def _weld(soup: np.ndarray):
 def read(data: bytes, where: Where):
     nbin = int.from_bytes(data[80:84], "little") if len(data) >= 84 else None
     exact = nbin is not None and len(data) == 84 + 50 * nbin
+    if not exact and data.startswith(BOM):
+        data = data[len(BOM):]                         # a UTF-8 byte-order mark before 'solid'
+        nbin = int.from_bytes(data[80:84], "little") if len(data) >= 84 else None
     is_text = data.lstrip()[:5].lower() == b"solid" and not looks_binary(data)
     if exact or not is_text:
         if nbin is None:

@@ -17,6 +17,9 @@ from lqh.errors import MeshError
 #: Rows per chunk when a writer formats text.
 CHUNK = 1 << 16
 
+#: The UTF-8 byte-order mark some editors put before the first line of a text file.
+BOM = b"\xef\xbb\xbf"
+
 
 def num(x) -> str:
     """A number as in the data: integers without '.0'."""
