@@ -8,6 +8,7 @@ docs/reliability.md names these tests.
 """
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -512,3 +513,173 @@ def test_an_output_that_is_a_device_is_refused(sphere, tmp_path, capsys):
     assert code == 2
     one_line_error(err)
     assert "not a regular file" in err and os.path.islink(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# 6. typed garbage in every field of sessions and scripts: one line naming the field
+# ---------------------------------------------------------------------------------------------
+
+GARBAGE = ["abc", "", [], {}, None, True, -1, 1e308, float("nan"), [1, 2], ["a", 0, 1], [[1, 2, 3]]]
+
+
+def _good_session():
+    return {"version": 1, "mesh": "m.obj", "mesh_hash": "ab" * 32, "handles": [3, 4], "fixed": [7],
+            "offset": [0.0, 0.1, 0.0], "rotation": [1, 0, 0, 0, 1, 0, 0, 0, 1],
+            "params": {"lam": 1e4, "radius": 0.25, "use_radius": True, "mode": "grouped", "energy": "biharmonic",
+                       "discretization": "consistent", "solver": "auto", "brush": 0.0}}
+
+
+def _session_fields():
+    good = _good_session()
+    for key in good:
+        if key == "params":
+            for p in good["params"]:
+                yield ("params", p)
+        else:
+            yield (key,)
+
+
+def _num(v, lo, hi, lo_open=False):
+    return (isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v)
+            and (v > lo if lo_open else v >= lo) and v <= hi)
+
+
+# What a user may really write in each field, stated here independently of lqh.app.schema.
+_VALID = {
+    ("version",): lambda v: v == 1 and not isinstance(v, bool),
+    ("mesh",): lambda v: isinstance(v, str) and v != "",
+    ("mesh_hash",): lambda v: isinstance(v, str) and len(v) == 64,
+    ("handles",): lambda v: isinstance(v, list) and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0
+                                                        for x in v),
+    ("offset",): lambda v: isinstance(v, list) and len(v) == 3 and all(_num(x, -1e100, 1e100) for x in v),
+    ("rotation",): lambda v: v is None,
+    ("params", "lam"): lambda v: _num(v, 0, 1e300, True),
+    ("params", "radius"): lambda v: _num(v, 0, 1e6, True),
+    ("params", "brush"): lambda v: _num(v, 0, 1e6),
+    ("params", "use_radius"): lambda v: isinstance(v, bool),
+    ("params", "mode"): lambda v: v in ("grouped", "paper", "field", "global") and not isinstance(v, bool),
+    ("params", "energy"): lambda v: v in ("biharmonic", "harmonic") and not isinstance(v, bool),
+    ("params", "discretization"): lambda v: v in ("consistent", "paper") and not isinstance(v, bool),
+    ("params", "solver"): lambda v: v in ("auto", "local", "osqp", "clarabel") and not isinstance(v, bool),
+}
+_VALID[("fixed",)] = _VALID[("handles",)]
+
+
+@pytest.mark.parametrize("field", list(_session_fields()), ids=lambda f: ".".join(f))
+def test_session_garbage_in_every_field_is_one_line_naming_it(field, tmp_path):
+    """"offset": "abc", "params": [], "rotation": "xyz" were tracebacks; "handles": 5, "rotation": [1, 2]
+    and an offset of 1e308 were accepted and failed later."""
+    from lqh.app.state import Session
+    from lqh.errors import InputError
+    tried = 0
+    for junk in GARBAGE + [5, "xyz", [1e308, 0, 0], [1, 2, 3, 4, 5, 6, 7, 8, 9]]:
+        if _VALID[field](junk):
+            continue
+        tried += 1
+        data = _good_session()
+        target = data
+        for k in field[:-1]:
+            target = target[k]
+        target[field[-1]] = junk
+        path = tmp_path / "s.json"
+        path.write_text(json.dumps(data))
+        try:
+            Session.read(path)
+        except InputError as exc:
+            msg = str(exc)
+            named = (re.search('"' + re.escape(".".join(field)) + r'(\[\d+\])?" must be', msg) is not None
+                     or (field == ("version",) and "not an lqh session" in msg))
+            assert "\n" not in msg and named and str(path) in msg, msg
+            continue
+        pytest.fail(f"session with {'.'.join(field)} = {junk!r} was accepted")
+    assert tried >= 8
+
+
+def test_a_good_session_and_a_rotation_pass():
+    from lqh.app.schema import check_session
+    check_session(_good_session(), "s.json")
+    s = _good_session()
+    c, n = np.cos(0.3), np.sin(0.3)
+    s["rotation"] = [c, -n, 0, n, c, 0, 0, 0, 1]
+    check_session(s, "s.json")
+    s["rotation"] = [1, 0, 0, 0, 1, 0, 0, 0, -1]                       # a reflection
+    with pytest.raises(lqh.InputError, match="reflection"):
+        check_session(s, "s.json")
+
+
+def _script_cases():
+    good = {"load": "m.obj", "load_session": "s.json", "screenshot": "a.png", "export": "o.obj",
+            "save_session": "s.json", "camera": {"eye": [0, 0, 4], "target": [0, 0, 0]},
+            "ctrl_click": [10, 20], "alt_click": {"vertex": 3}, "select": [1, 2], "fix": [3],
+            "drag": {"vertex": 1, "by": [3, 4], "steps": 5}, "set": {"lam": 1e3, "mode": "paper"},
+            "wait": "solve", "undo": True, "redo": True, "reset": True, "restore": True, "report": True,
+            "project": 4, "pause": 0.5, "merge": {"source": "a.obj", "target": "b.obj"},
+            "merge_view": "harmonic", "gizmo": {"translate": [0, 0, 0.1], "rotate": [0, 0, 1, 10]}}
+    from lqh.app.viewer import ACTIONS
+    assert set(good) == set(ACTIONS)                     # every action has a case
+    for kind, arg in good.items():
+        yield kind, arg, "good"
+        for junk in GARBAGE:
+            yield kind, junk, None
+        if isinstance(arg, dict):
+            for key in arg:
+                for junk in GARBAGE:
+                    yield kind, {**arg, key: junk}, key
+        if isinstance(arg, list):
+            for i in range(len(arg)):
+                for junk in ("a", None, 1e308, True):
+                    yield kind, arg[:i] + [junk] + arg[i + 1:], f"[{i}]"
+
+
+def test_script_garbage_in_every_argument_is_one_line_naming_it():
+    """A camera with "eye": ["a", 0, 1] was a traceback."""
+    from lqh.app.viewer import check_script
+    from lqh.errors import InputError
+    accepted = []
+    for kind, arg, key in _script_cases():
+        try:
+            check_script([{"wait": "solve"}, {kind: arg}])
+        except InputError as exc:
+            msg = str(exc)
+            assert "\n" not in msg and "step 2" in msg and kind in msg, msg
+            if key not in (None, "good") and not key.startswith("["):
+                assert f'"{key}' in msg or "bad argument" in msg, msg
+            continue
+        accepted.append((kind, arg))
+    valid = {(k, json.dumps(a, sort_keys=True)) for k, a, key in _script_cases() if key == "good"}
+    # what passes must be a real value: the good ones, and the garbage that happens to be valid there
+    paths = ("load", "load_session", "screenshot", "export", "save_session")
+    really_valid = ({(k, '"abc"') for k in paths} | {("ctrl_click", "[1, 2]"), ("alt_click", "[1, 2]")}
+                    | {(k, v) for k in ("select", "fix") for v in ("[]", "[1, 2]")}
+                    | {("drag", '{"by": [1, 2], "steps": 5, "vertex": 1}'),
+                       ("merge", '{"source": "abc", "target": "b.obj"}'),
+                       ("merge", '{"source": "a.obj", "target": "abc"}')})
+    for kind, arg in accepted:
+        key = (kind, json.dumps(arg, sort_keys=True))
+        assert key in valid or key in really_valid, f"accepted garbage: {kind} {arg!r}"
+
+
+def test_the_app_refuses_typed_garbage_in_one_line(tmp_path):
+    """The real app, as a user runs it: a script camera and a session with mistyped values."""
+    mesh = tmp_path / "m.obj"
+    lqh.write_mesh(mesh, V0, F0)
+    script = tmp_path / "script.json"
+    script.write_text(json.dumps([{"camera": {"eye": ["a", 0, 1], "target": [0, 0, 0]}}]))
+    env = {**os.environ, "LQH_STATE_DIR": str(tmp_path / "state")}
+    cmd = [sys.executable, str(ROOT / "app.py"), str(mesh), "--headless", "--script", str(script)]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
+    assert p.returncode == 2, p.stderr
+    err = [ln for ln in p.stderr.splitlines() if ln.startswith("lqh-app:") or "Traceback" in ln]
+    assert err == [f'lqh-app: error: {script} step 1 (camera): "eye[0]" must be a finite number of '
+                   f'magnitude <= 1e+100, got "a"'], p.stderr
+    from lqh.core.mesh import mesh_hash
+    s = _good_session()
+    s.update(mesh=str(mesh), mesh_hash=mesh_hash(V0, F0), offset="abc")
+    session = tmp_path / "s.json"
+    session.write_text(json.dumps(s))
+    script.write_text("[]")
+    p = subprocess.run(cmd + ["--session", str(session)], capture_output=True, text=True, timeout=300,
+                       cwd=tmp_path, env=env)
+    assert p.returncode == 2, p.stderr
+    assert "Traceback" not in p.stderr
+    assert f'session {session}: "offset" must be a list of 3 finite numbers' in p.stderr

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lqh.app.schema import check_session
 from lqh.errors import Cancelled, InputError, LqhError
 from lqh.solvers import kernels
 
@@ -240,6 +241,7 @@ class Session:
         for key in ("mesh", "mesh_hash", "handles", "fixed", "offset", "params"):
             if key not in data:
                 raise InputError(f"session file {path} has no {key!r}")
+        check_session(data, str(path))            # every value's type, in lqh.app.schema
         return data
 
     def apply(self, data, path="session"):

@@ -36,6 +36,7 @@ import numpy as np
 
 from lqh.app.state import (DEFAULT_MESH, DISCRETIZATIONS, ENERGIES, MODES, SOLVERS, Params, Session, SolverProcess,
                        SolverWorker, merge_both, run_in_process, write_png)
+from lqh.app.schema import check_script_values
 from lqh.core.demo import demo_mesh_path
 from lqh.errors import InputError, LqhError
 
@@ -874,7 +875,7 @@ def check_script(actions, where="script", n_vertices=2 ** 62):
         if not ok:
             raise InputError(f"{where} step {k}: bad argument for {kind!r}: {json.dumps(arg)[:80]} "
                              f"(expected {ACTIONS[kind]})")
-    return actions
+    return check_script_values(actions, where, n_vertices)      # every value's type, in lqh.app.schema
 
 
 def _parser():
