@@ -7,6 +7,9 @@ certificate is checked with an independent whole-mesh computation written
 here (the free set from the faces, the KKT residual from the definition),
 not with the solver's own numbers.
 
+Issue 20 adds: coordinate scales 1e-200..1e200, odd leading characters in OBJ lines, a write that
+fails at any point of a two-output command, and any JSON value in any session field.
+
 Profiles (tests/conftest.py): "ci" by default (25 examples per test, a few
 seconds each), "long" with HYPOTHESIS_PROFILE=long or LQH_SLOW=1 (400).
 """
@@ -345,3 +348,155 @@ def test_borderline_local_certificate_is_confirmed_on_the_whole_mesh():
     res = field.solve([1], [0.05], 1.0512710963760241, tol=1e-9)
     check_certified(res, field.E, V, F, np.array([1]), np.array([0.05]), 1.0512710963760241)
     assert res.kkt_residual == kkt(prob.Q, prob.w, prob.lam, res.u, free_set(V, F, [1])) or not res.ok
+
+
+# ---------------------------------------------------------------------------
+# issue 20: scales, odd characters, write failures and typed garbage, fuzzed
+# ---------------------------------------------------------------------------
+
+_SCALES = st.sampled_from([1e-200, 1e-150, 1e-120, 1e-99, 1e-60, 1e-20, 1e20, 1e60, 1e99, 1e120, 1e150, 1e200])
+
+
+@given(problems(max_handles=3), _SCALES)
+def test_any_coordinate_scale_gives_the_same_field_or_a_one_line_refusal(case, scale):
+    """The consistent and paper energies are scale invariant: scaling the mesh by 1e-200..1e200
+    gives the unit-scale field (certified against the unit-scale energy, computed independently
+    of the scaled run), or one MeshError line when the diagonal leaves 1e-100..1e100."""
+    V, F, H, vals, energy, disc, lam = case
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    ref_field = lqh.LocalizedField(V, F, energy=energy, discretization=disc)
+    ref = solve_or_lqh_error(ref_field, H, vals, lam)
+    assume(ref is not None and ref.ok)
+    try:
+        field = lqh.LocalizedField(V * scale, F, energy=energy, discretization=disc)
+    except lqh.MeshError as exc:
+        assert "\n" not in str(exc) and "bounding-box diagonal" in str(exc)
+        assert not 1e-100 <= diag * scale <= 1e100
+        return
+    assert 1e-100 <= diag * scale <= 1e100
+    res = field.solve(H, vals, lam)
+    assert res.status in ("solved", "solved_fallback"), res.message
+    assert np.abs(res.u - ref.u).max() <= 1e-7 * np.abs(vals).max()
+    free = free_set(V, F, H)
+    assert kkt(ref_field.E.Q, ref_field.E.w, lam, res.u, free) <= 10 * res.tol
+
+
+_ODD = st.sampled_from(["\ufeff", "\u00a0", "\u200b", "\u2003", "\u3000", "V", "F", "1"])
+
+
+@given(st.integers(0, 2 ** 32 - 1), _ODD, st.booleans())
+def test_odd_leading_characters_never_shift_an_index(seed, odd, bom):
+    """A BOM at the start is skipped; anything odd at the start of a later v/f line is an error
+    naming that line; never a silently dropped line (which shifts every index after it)."""
+    import tempfile
+    from pathlib import Path
+    rng = np.random.default_rng(seed)
+    V, F = bumpy_icosphere(seed, 1, 0.1)
+    clean = [f"v {x!r} {y!r} {z!r}" for x, y, z in V.tolist()] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in F]
+    k = int(rng.integers(1, len(clean)))
+    odd_lines = list(clean)
+    odd_lines[k] = "1 2 3" if odd == "1" else (odd + clean[k][1:] if odd in "VF" else odd + clean[k])
+    head = "\ufeff" if bom else ""
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "m.obj"
+        path.write_bytes((head + "\n".join(odd_lines) + "\n").encode())
+        with pytest.raises(lqh.MeshError) as exc:
+            lqh.read_mesh(path)
+        msg = str(exc.value)
+        assert "\n" not in msg and f"line {k + 1}:" in msg, msg
+        path.write_bytes((head + "\n".join(clean) + "\n").encode())
+        m = lqh.read_mesh(path)
+        assert np.array_equal(m.V, V) and np.array_equal(m.F, F)
+
+
+@given(st.integers(1, 8), st.sampled_from(["EACCES", "ENOSPC", "EIO"]), st.booleans())
+def test_a_write_that_fails_at_any_point_replaces_no_output(fail_at, err, field_out):
+    """deform -o A --field-out B with the n-th write call of the process failing: exit 2, one line,
+    A and B hold their old bytes, and no temporary file is left."""
+    import errno
+    import io
+    import os
+    import tempfile
+    from pathlib import Path
+    from unittest import mock
+    from lqh.cli.main import main
+    V, F = lqh.icosphere(2)
+    calls = {"n": 0}
+    real_write = io.BufferedWriter.write
+
+    class Failing(io.BufferedWriter):
+        def write(self, b):
+            calls["n"] += 1
+            if calls["n"] == fail_at:
+                raise OSError(getattr(errno, err), os.strerror(getattr(errno, err)))
+            return real_write(self, b)
+
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        lqh.write_mesh(d / "m.obj", V, F)
+        (d / "out.obj").write_bytes(b"old mesh")
+        (d / "u.npy").write_bytes(b"old field")
+        before = {p.name: p.read_bytes() for p in d.iterdir()}
+        real_fdopen = os.fdopen
+
+        def fdopen(fd, mode="r", *a, **kw):
+            fh = real_fdopen(fd, mode, *a, **kw)
+            return Failing(fh.detach()) if "b" in mode and "w" in mode else fh
+        argv = ["deform", str(d / "m.obj"), "--handle", "5", "--offset", "0.01", "0", "0", "-o", str(d / "out.obj")]
+        if field_out:
+            argv += ["--field-out", str(d / "u.npy")]
+        with mock.patch("lqh.core.atomic.os.fdopen", fdopen), \
+                mock.patch("sys.stdout", io.StringIO()), mock.patch("sys.stderr", io.StringIO()) as err_out:
+            code = main(argv)
+        if calls["n"] < fail_at:                     # fewer writes than that: it succeeded
+            assert code == 0
+            return
+        assert code == 2
+        msg = err_out.getvalue()
+        assert msg.count("\n") == 1 and msg.startswith("lqh: error: cannot write "), msg
+        assert {p.name: p.read_bytes() for p in d.iterdir()} == before
+
+
+def _json_values():
+    leaf = (st.none() | st.booleans() | st.integers(-10, 10 ** 6) | st.floats(allow_nan=True, allow_infinity=False)
+            | st.text(max_size=5))
+    return st.recursive(leaf, lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=4), inner,
+                                                                                            max_size=3), max_leaves=8)
+
+
+@given(st.sampled_from(["version", "mesh", "mesh_hash", "handles", "fixed", "offset", "rotation", "params",
+                        "params.lam", "params.radius", "params.mode", "params.brush", "params.use_radius"]),
+       _json_values())
+def test_typed_garbage_in_a_session_is_one_line_or_a_session_that_applies(field, value):
+    """Any JSON value in any field: Session.read refuses it in one line naming the field, or the
+    session applies to a mesh and gives a solve request without raising anything but InputError."""
+    import json as json_mod
+    import tempfile
+    from pathlib import Path
+    from lqh.app.state import Session
+    from lqh.core.mesh import Mesh, mesh_hash
+    from lqh.errors import InputError
+    V, F = lqh.icosphere(1)
+    data = {"version": 1, "mesh": "m.obj", "mesh_hash": mesh_hash(V, F), "handles": [3], "fixed": [],
+            "offset": [0.0, 0.1, 0.0], "rotation": None, "params": {"lam": 1e4, "mode": "grouped"}}
+    target, key = data, field
+    if "." in field:
+        target, key = data["params"], field.split(".")[1]
+    target[key] = value
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "s.json"
+        path.write_text(json_mod.dumps(data))
+        try:
+            parsed = Session.read(path)
+        except InputError as exc:
+            assert "\n" not in str(exc)
+            return
+        s = Session(Mesh(V, F))
+        try:
+            s.apply(parsed, str(path))
+        except InputError as exc:
+            assert "\n" not in str(exc)
+            return
+        req = s.request()
+        assert all(np.isfinite(req.edit.offset)) and all(0 <= h < len(V) for h in req.edit.handles)
+        assert req.edit.rotation is None or np.asarray(req.edit.rotation).size == 9
