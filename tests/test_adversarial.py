@@ -343,6 +343,8 @@ def test_real_full_disk_and_read_only_folder(small_tmpfs, sphere, tmp_path):
         assert p.returncode == 2, p.stderr
         one_line_error(p.stderr)
         assert f"cannot write {bad}" in p.stderr
+        reason = "No space left on device" if bad.parent == full else "is not writable"
+        assert reason in p.stderr, p.stderr                  # not numpy's "N requested and M written"
         assert (snapshot(out_dir), snapshot(full), snapshot(ro)) == before
 
 

@@ -78,7 +78,16 @@ def _same_file(a, b):
     return a.resolve() == b.resolve()
 
 
-def _reason(exc: OSError) -> str:
+def _reason(exc: OSError, folder=None) -> str:
+    """What went wrong, in words. A short write (``N requested and M written``, no errno) on a
+    full file system is named as the full disk it is."""
+    if exc.errno is None and folder is not None:
+        try:
+            st = os.statvfs(folder)
+            if st.f_bavail * st.f_frsize < (1 << 20):
+                return f"No space left on device ({exc})"
+        except OSError:
+            pass
     return exc.strerror or str(exc)
 
 
@@ -251,7 +260,7 @@ def atomic_open(path, mode="wb"):
                 _LIVE.discard(tmp)
         except OSError as e:
             _discard(tmp)
-            raise AtomicWriteError(f"cannot write {name}: {_reason(e)}") from None
+            raise AtomicWriteError(f"cannot write {name}: {_reason(e, folder)}") from None
         except BaseException:
             _discard(tmp)
             raise
