@@ -60,7 +60,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from lqh.errors import InputError, MeshError, SolverError
-from lqh.core.geometry import boundary_loops
+from lqh.core.geometry import boundary_loops, face_areas, face_normals
 from lqh.core.mesh import Mesh, read_mesh, validate_mesh
 
 __all__ = ["merge", "MergeReport", "boundary_loops", "match_loops", "LoopMatch", "loop_lam_for_radius",
@@ -478,7 +478,7 @@ def triangle_quality(V, F):
     """
     p = np.asarray(V, dtype=np.float64)[np.asarray(F, dtype=np.int64)]
     e2 = sum(np.sum((p[:, (k + 1) % 3] - p[:, k]) ** 2, axis=1) for k in range(3))
-    area = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    area = face_areas(V, F)
     return 4.0 * np.sqrt(3.0) * area / np.maximum(e2, 1e-300)
 
 
@@ -505,8 +505,7 @@ def _max_multiplicity(pairs):
 
 
 def _normals(V, F):
-    p = V[F]
-    return np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    return face_normals(V, F)
 
 
 # --------------------------------------------------------------------------
