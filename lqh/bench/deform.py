@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import time
 from pathlib import Path
@@ -156,10 +157,11 @@ def main(argv=None):
         work.append(("blob(6)", V, F))
     rows = []
     for name, V, F in work:
-        rows += bench_mesh(name, V, F, args.steps, args.support, log=lambda s: print(s, file=sys.stderr))
+        rows += bench_mesh(name, V, F, args.steps, args.support, log=logging.getLogger(__name__).info)
     print(json.dumps({"rows": rows}) if args.json else format_table(rows))
     return 0
 
 
 if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)   # progress on stderr
     sys.exit(main())

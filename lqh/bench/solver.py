@@ -32,7 +32,9 @@ rows and notes out); :func:`default_workloads` builds the standard list;
 """
 from __future__ import annotations
 
+import contextlib
 import gc
+import logging
 import math
 import resource
 import sys
@@ -218,9 +220,28 @@ def _ratio(a, b):
     return float(a / b) if a is not None and b else None
 
 
-def _progress(stream, msg):
-    if stream is not None:
-        print(f"bench: {msg}", file=stream, flush=True)
+log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def _progress_to(stream):
+    """Send this module's progress messages (logging, INFO) to ``stream`` as ``bench: ...`` lines for a run;
+    ``None`` leaves them to the logging configuration of the caller."""
+    if stream is None:
+        yield
+        return
+    handler = logging.StreamHandler(stream)
+    handler.setFormatter(logging.Formatter("bench: %(message)s"))
+    level, propagate = log.level, log.propagate
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
+    log.propagate = False
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(level)
+        log.propagate = propagate
 
 
 def _measure(E, V, F, handle, p, lam, solver, repeats, budget, warm=True):
@@ -294,14 +315,21 @@ def _same_support(a, b):
     return bool(a.support.size == b.support.size and np.array_equal(np.sort(a.support), np.sort(b.support)))
 
 
-def run_bench(workloads, quick=False, progress=sys.stderr, osqp_limit=OSQP_LIMIT, clarabel_limit=None,
-              large_limit=LARGE_LIMIT, repeats=None, budget=None, small_target=SMALL_TARGET, p=P_VALUE,
-              warm=False):
+def run_bench(workloads, quick=False, progress=sys.stderr, **options):
     """Benchmark each workload; returns ``{"rows": [...], "notes": [...], ...}``.
 
     Every row is a dict of plain numbers, strings, booleans and None (JSON-ready).
     Times are seconds (``*_s``); a skipped measurement is None with a reason in ``row["notes"]``.
+    Progress goes to the ``lqh.bench.solver`` logger, shown on ``progress`` (a stream) as
+    ``bench: ...`` lines, or left to the caller's logging set-up when ``progress`` is None.
+    ``options``: see :func:`_run_bench`.
     """
+    with _progress_to(progress):
+        return _run_bench(workloads, quick, **options)
+
+
+def _run_bench(workloads, quick=False, osqp_limit=OSQP_LIMIT, clarabel_limit=None, large_limit=LARGE_LIMIT,
+               repeats=None, budget=None, small_target=SMALL_TARGET, p=P_VALUE, warm=False):
     if clarabel_limit is None:
         clarabel_limit = CLARABEL_QUICK_LIMIT if quick else CLARABEL_LIMIT
     if repeats is None:
@@ -317,7 +345,7 @@ def run_bench(workloads, quick=False, progress=sys.stderr, osqp_limit=OSQP_LIMIT
         V = np.asarray(V, dtype=np.float64)
         F = np.asarray(F, dtype=np.int64)
         n, m = len(V), len(F)
-        _progress(progress, f"{wl.name} ({n:,} V) ...")
+        log.info(f"{wl.name} ({n:,} V) ...")
         t_setup, E, _ = _median_time(lambda: build_energy(V, F, ENERGY, DISCRETIZATION), min(repeats, 3), budget)
         handle = pick_handle(V)
         small = min(small_target, max(10, n // 10))
@@ -334,7 +362,7 @@ def run_bench(workloads, quick=False, progress=sys.stderr, osqp_limit=OSQP_LIMIT
             if not within:
                 row_notes.append(f"lam calibration: support {s_cal} not within 20% of {target} after {steps} solves")
             solves = f"{steps} solve{'s' if steps > 1 else ''}"
-            _progress(progress, f"  {run}: lam {lam:.3g} (scaling law {lam0:.3g}, {solves}) -> support {s_cal:,}; "
+            log.info(f"  {run}: lam {lam:.3g} (scaling law {lam0:.3g}, {solves}) -> support {s_cal:,}; "
                                 f"local ...")
             loc = _measure(E, V, F, handle, p, lam, "local", repeats, budget)
             res = loc["result"]
@@ -357,7 +385,7 @@ def run_bench(workloads, quick=False, progress=sys.stderr, osqp_limit=OSQP_LIMIT
             lb, lb_n, lb_err = _lower_bound(E, res, handle, p, lam, repeats, budget)
             row.update(lower_bound_s=lb, lower_bound_size=lb_n, lower_bound_rel_diff=lb_err)
             if warm and run != "1/4":
-                _progress(progress, f"  {run}: local drag ({DRAG_STEPS} steps at +{DRAG_RATE:.0%}) ...")
+                log.info(f"  {run}: local drag ({DRAG_STEPS} steps at +{DRAG_RATE:.0%}) ...")
                 d_med, d_max, d_st, d_fact = _drag(E, V, F, handle, p, lam)
                 row.update(local_drag_s=d_med, local_drag_max_s=d_max, local_drag_status=d_st,
                            local_drag_factorizations=d_fact, ratio_drag_cold=_ratio(d_med, row["local_cold_s"]),
@@ -373,7 +401,7 @@ def run_bench(workloads, quick=False, progress=sys.stderr, osqp_limit=OSQP_LIMIT
                 if run != "1/4":
                     skipped["osqp"].append(wl.name)
             else:
-                _progress(progress, f"  {run}: osqp ...")
+                log.info(f"  {run}: osqp ...")
                 try:
                     osq = _measure(E, V, F, handle, p, lam, "osqp", min(repeats, 3), budget)
                 except SolverError as exc:
@@ -399,7 +427,7 @@ def run_bench(workloads, quick=False, progress=sys.stderr, osqp_limit=OSQP_LIMIT
                 if run != "1/4":
                     skipped["clarabel"].append(wl.name)
             else:
-                _progress(progress, f"  {run}: clarabel ...")
+                log.info(f"  {run}: clarabel ...")
                 try:
                     cl = _measure(E, V, F, handle, p, lam, "clarabel", min(repeats, 3), budget, warm=False)
                 except SolverError as exc:

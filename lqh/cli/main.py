@@ -12,7 +12,9 @@ exits with status 1 too. See docs/reliability.md.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import logging
 import sys
 import warnings
 
@@ -145,6 +147,27 @@ def build_parser():
     return parser
 
 
+_PROGRESS_LOGGERS = ("lqh.viz.figures", "lqh.bench")
+
+
+@contextlib.contextmanager
+def _progress_on_stderr(command):
+    """The progress of long commands (the figures' and the benchmarks' loggers, INFO) and any library
+    warning on stderr as ``lqh COMMAND: ...`` lines, for the duration of a command."""
+    root = logging.getLogger("lqh")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"lqh {command}: %(message)s"))
+    handler.addFilter(lambda r: r.levelno >= logging.WARNING or r.name.startswith(_PROGRESS_LOGGERS))
+    level = root.level
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        root.removeHandler(handler)
+        root.setLevel(level)
+
+
 def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -152,7 +175,7 @@ def main(argv=None):
     # a one-shot command: numba's start-up (~1.5 s) costs more than it saves over a solve or two
     impl = "numba" if args.command == "bench" else "numpy"
     try:
-        with kernels.using(impl), warnings.catch_warnings():
+        with kernels.using(impl), warnings.catch_warnings(), _progress_on_stderr(args.command):
             warnings.showwarning = _one_line_warning
             return args.func(args)
     except LqhError as exc:

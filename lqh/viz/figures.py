@@ -467,7 +467,7 @@ BUILDERS = {"fig1": fig1, "fig2": fig2, "fig3": fig3, "fig4": fig4, "fig5": fig5
 # The whole run
 # ---------------------------------------------------------------------------
 def _progress(msg):
-    print(f"lqh figures: {msg}", file=sys.stderr, flush=True)
+    log.info(msg)
 
 
 def _jsonable(x):
@@ -518,7 +518,7 @@ def render_figures(out, only=None, progress=_progress, meshes=None):
     ----------
     out : path of the output folder (created if its parent exists).
     only : names among :data:`FIGURES` (default: all of them).
-    progress : callable taking one line of progress text (default: stderr).
+    progress : callable taking one line of progress text (default: the ``lqh.viz.figures`` logger, INFO).
     meshes : folder of the real meshes figures 2, 3 and 5 use (default ``$LQH_MESHES``).
     """
     _MESHES["folder"] = meshes
