@@ -16,6 +16,9 @@ import sys
 
 import numpy as np
 
+from lqh.core.energy import DISCRETIZATIONS, ENERGIES
+from lqh.solvers import BACKENDS
+from lqh.deform.deformer import MODES
 from lqh.errors import InputError
 
 
@@ -47,12 +50,12 @@ def add_parser(sub):
     g.add_argument("--lam", type=float, help="l1 weight lambda > 0; larger = smaller region")
     g.add_argument("--radius", type=float,
                    help="influence radius as a fraction of the bounding-box diagonal (sets lambda; default 0.25)")
-    p.add_argument("--mode", choices=["grouped", "paper", "field", "global"], default="grouped",
+    p.add_argument("--mode", choices=MODES, default=MODES[0],
                    help="grouped: rotation invariant, one region (default); paper: per coordinate, as in the "
                         "paper; field: one scalar field times the offset; global: classic (bi)harmonic")
-    p.add_argument("--energy", choices=["biharmonic", "harmonic"], default="biharmonic")
-    p.add_argument("--discretization", choices=["consistent", "paper"], default="consistent")
-    p.add_argument("--solver", choices=["auto", "local", "osqp", "clarabel"], default="auto")
+    p.add_argument("--energy", choices=ENERGIES, default=ENERGIES[0])
+    p.add_argument("--discretization", choices=DISCRETIZATIONS, default=DISCRETIZATIONS[0])
+    p.add_argument("--solver", choices=BACKENDS, default=BACKENDS[0])
     p.add_argument("--tol", type=float, default=1e-6, help="relative KKT tolerance (default 1e-6)")
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="deformed mesh (.obj .ply .off .stl)")
     p.add_argument("--field-out", metavar="U.npy", help="also write the (n,3) displacement as float64 .npy")

@@ -21,6 +21,8 @@ import warnings
 import numpy as np
 
 from lqh.cli import deform as cli_deform, figures as cli_figures, merge as cli_merge
+from lqh.core.energy import DISCRETIZATIONS, ENERGIES
+from lqh.solvers import BACKENDS
 from lqh.errors import InputError, LqhError, MeshWarning
 
 
@@ -38,11 +40,11 @@ def _add_field(sub):
     p.add_argument("--values", type=float, nargs="+", metavar="P", help="value at each handle, in the order of --handles; one value applies to every handle (default 1)")
     p.add_argument("--fixed", type=int, nargs="+", metavar="J", help="extra constrained vertices")
     p.add_argument("--fixed-values", type=float, nargs="+", metavar="Q", help="values at the fixed vertices; one value applies to every one (default 0)")
-    p.add_argument("--energy", choices=["biharmonic", "harmonic"], default="biharmonic")
+    p.add_argument("--energy", choices=ENERGIES, default=ENERGIES[0])
     p.add_argument("--global", dest="glob", action="store_true", help="plain (bi)harmonic field, no l1 term")
     p.add_argument("--lam", type=float, default=None, help="l1 weight lambda > 0 (default 1e4); larger = smaller region")
-    p.add_argument("--discretization", choices=["consistent", "paper"], default="consistent")
-    p.add_argument("--solver", choices=["auto", "local", "osqp", "clarabel"], default="auto")
+    p.add_argument("--discretization", choices=DISCRETIZATIONS, default=DISCRETIZATIONS[0])
+    p.add_argument("--solver", choices=BACKENDS, default=BACKENDS[0])
     p.add_argument("--tol", type=float, default=1e-6, help="relative KKT tolerance (default 1e-6)")
     p.add_argument("-o", "--output", metavar="OUT.npy", help="write the field as float64 .npy of length n")
     p.add_argument("--json", action="store_true", help="print one JSON object with the result")

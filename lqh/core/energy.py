@@ -34,7 +34,8 @@ from lqh.core.geometry import normalized
 from lqh.core.mesh import check_memory, validate_mesh
 from lqh.core.operators import cotangent_laplacian, laplacian_and_unit_mass, mass_matrix
 
-ENERGIES = ("harmonic", "biharmonic")
+# The one definition of each choice (the CLI, the app and the checks all use these); the first is the default.
+ENERGIES = ("biharmonic", "harmonic")
 DISCRETIZATIONS = ("consistent", "paper")
 
 
