@@ -80,6 +80,7 @@ from lqh.solvers._kernels_np import gather, positions   # the index-set helpers 
 from lqh.solvers.kernels import K
 from lqh.solvers.base import CholeskyFactor, Outcome, factor_spd
 from lqh.solvers.homotopy import ExactPath, PathAborted
+from lqh.solvers import interior
 
 # Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh.
 # Measured on the unit sphere (docs/method.md §2 data: lam 4.7e4, p 0.3 gives a
@@ -418,7 +419,17 @@ class LocalBackend:
             self._ep = None
             self._reset_probe()
             S, s = self._guess(prob)
-            r = self._run(prob, S, s, p, lam, nzC, self.max_iter, safe_ok=True, certify=True)
+            r = None
+            if len(S) >= interior.SETTINGS.min_guess:
+                # a large predicted region (issue 18): interior point on a window, then an exact
+                # polish (lqh.solvers.interior); the active-set method goes on from it if it fails
+                big = interior.solve_cold(prob, S, self._is_free, self._pm, nzC, should_stop=self.should_stop)
+                if big.status == "solved":
+                    r = big
+                else:
+                    S, s = big.S, big.s
+            if r is None:
+                r = self._run(prob, S, s, p, lam, nzC, self.max_iter, safe_ok=True, certify=True)
         else:
             self._in_warm = True
             try:

@@ -1,0 +1,443 @@
+"""Cold solves of large influence regions: an interior point on a window, then an exact polish.
+
+The active-set method of :mod:`lqh.solvers.local` changes its support by
+about one ring of ``Q``'s pattern per factorisation, and a biharmonic
+support's rim has bands of alternating sign that it settles a few vertices
+at a time: at supports of 5k-20k vertices a cold solve takes hundreds of
+iterations (issue 18). This module replaces that, for cold solves whose
+predicted support is large, by a method whose cost is a fixed, small number
+of factorisations:
+
+1. **Window.** The scaling-law guess of the local solver (a geodesic disk
+   per handle) grown by a fraction of its own ring radius: a vertex set
+   ``W`` expected to hold the whole support.
+2. **Interior point on W** (:func:`interior_point`). ``u_W`` free, zero
+   outside: ``min u^T Q_WW u + q^T u + sum lam w |u|``, written with the
+   split ``u = a - b``, ``a, b >= 0`` as a bound-constrained QP and solved
+   by Mehrotra's predictor-corrector. Every Newton system reduces to
+   ``2 Q_WW + diag(D)`` (one per iteration, ``Q_WW``'s pattern: one
+   symbolic analysis serves them all). It stops when the sign pattern has
+   settled, typically after 15-25 iterations, which identifies the support
+   and its signs up to a few vertices.
+3. **Exact polish** (:func:`polish`). Primal-dual active set (PDAS), from
+   the interior point's signs, with a fresh factorisation of the support
+   system ``Q_SS`` per iteration, in windows that follow the support, and
+   the KKT certificate of the *whole mesh* (``Q u`` vanishes beyond the
+   window, as in the local solver). From the interior point's guess it
+   usually converges in 1-3 iterations. Zeros are exact: they are never
+   computed.
+4. If the interior point's support reaches the window's edge (the window
+   was too small), the window is grown around it and step 2 repeats, at
+   most ``regrow`` times.
+
+Everything is deterministic: budgets are counts of iterations, never time.
+The knobs, with their defaults, are the fields of :class:`LargeRegionSettings`.
+
+Factorisations use CHOLMOD through cvxopt when it is installed: its
+symbolic analysis is reused across the interior point's iterations, and its
+supernodal numeric factorisation of these systems was 3-5x cheaper than
+SuperLU's or cholespy's in this benchmark (see the README's solver section).
+Without cvxopt, cholespy, then SuperLU, serve, at a higher cost.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from lqh.solvers.base import CholeskyFactor, splu_spd
+from lqh.solvers.kernels import K
+
+try:                                    # CHOLMOD with separate symbolic and numeric phases
+    import cvxopt as _cvxopt
+    import cvxopt.cholmod as _cholmod
+except ImportError:                     # pragma: no cover - an optional speed-up
+    _cvxopt = _cholmod = None
+
+
+@dataclass
+class LargeRegionSettings:
+    """The large-region method's knobs (all deterministic counts), with their defaults.
+
+    min_guess : a cold solve takes this method when the scaling-law guess
+        (the local solver's first support guess) has at least this many
+        vertices; below it the active-set method is as fast or faster.
+    window_size : the interior point's window is the guess grown ring by ring
+        (mesh edges) to this many times the guess's size. The guess is a disk
+        of 0.85 times the scaling law's radius, so about 0.7 of the support
+        the law predicts; 1.75 leaves 25% beyond that prediction.
+    regrow_size : when the support reaches the window's edge, the new window
+        is the support grown to this many times its size.
+    margin : rings of ``Q``'s pattern around the support in a polish window,
+        and the clearance the interior point's support must keep from its
+        window's edge.
+    ipm_iter : interior-point iteration budget per window.
+    polish_iter : PDAS iteration budget of the polish; after ``full_steps``
+        undamped iterations (or a repeated active set) each iteration applies
+        only the larger half of its changes.
+    regrow : times the window may be grown when the support reaches its edge.
+    """
+
+    min_guess: int = 2500
+    window_size: float = 1.75
+    regrow_size: float = 1.5
+    margin: int = 3
+    ipm_iter: int = 60
+    polish_iter: int = 40
+    full_steps: int = 8
+    regrow: int = 3
+
+
+#: The defaults the local solver uses.
+SETTINGS = LargeRegionSettings()
+_SETTLE = [2, 1e-5]
+
+
+def available():
+    """True when CHOLMOD (cvxopt) is importable: the method's factorisations are then cheap."""
+    return _cholmod is not None
+
+
+# ----- sparse Cholesky with a reusable symbolic analysis ----------------------------------------
+class SymbolicCholesky:
+    """Cholesky factors of SPD matrices sharing one sparsity pattern (given as sorted CSR).
+
+    ``factor(data)`` refactors for new values on that pattern (CSR order);
+    ``solve(b)`` solves with the latest factor. CHOLMOD analyses the pattern
+    once (AMD ordering, supernodal); without it each ``factor`` is a fresh
+    cholespy (or SuperLU) factorisation.
+    """
+
+    def __init__(self, A):
+        A = sp.csr_matrix(A)
+        self.n = A.shape[0]
+        self._indptr, self._indices = A.indptr, A.indices
+        rows = np.repeat(np.arange(self.n), np.diff(A.indptr))
+        if _cholmod is not None:
+            # CSR upper triangle = CSC lower triangle of the symmetric matrix
+            self._lower = A.indices >= rows
+            self._I = _cvxopt.matrix(A.indices[self._lower].astype(np.int64))
+            self._J = _cvxopt.matrix(rows[self._lower].astype(np.int64))
+            self._F = _cholmod.symbolic(self._cvx(A.data), uplo="L")
+        self._f = None
+        self.factor(A.data)
+
+    def _cvx(self, data):
+        return _cvxopt.spmatrix(_cvxopt.matrix(np.ascontiguousarray(data[self._lower], dtype=np.float64)),
+                                self._I, self._J, (self.n, self.n))
+
+    def factor(self, data):
+        if _cholmod is not None:
+            _cholmod.numeric(self._cvx(data), self._F)
+            return
+        A = sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n, self.n))
+        try:
+            self._f = CholeskyFactor(A)
+        except (ValueError, RuntimeError):
+            self._f = splu_spd(A.T)
+
+    def solve(self, b):
+        if _cholmod is not None:
+            B = _cvxopt.matrix(np.array(b, dtype=np.float64))
+            _cholmod.solve(self._F, B)
+            return np.array(B).ravel()
+        return self._f.solve(np.asarray(b, dtype=np.float64))
+
+
+def cholesky_options():
+    """CHOLMOD's options as this module sets them (supernodal, postordered); None without cvxopt."""
+    if _cholmod is None:
+        return None
+    _cholmod.options["supernodal"] = 2
+    _cholmod.options["postorder"] = True
+    return dict(_cholmod.options)
+
+
+cholesky_options()
+
+
+# ----- windows ---------------------------------------------------------------------------------
+def _submatrix(Q, W, pm):
+    """``Q[W][:, W]`` (sorted W) as CSR in W's numbering, and the core mask (rows wholly inside W)."""
+    indptr, indices, data, core = K.submatrix(Q.indptr, Q.indices, Q.data, np.asarray(W, dtype=np.int64), pm)
+    A = sp.csr_matrix((data, indices, indptr), shape=(len(W), len(W)))
+    A.has_sorted_indices = True
+    return A, core
+
+
+def _positions(keys, items):
+    """Index of each of ``items`` in the sorted ``keys``, -1 where absent."""
+    keys = np.asarray(keys)
+    if not len(keys):
+        return np.full(len(items), -1, dtype=np.int64)
+    i = np.searchsorted(keys, items)
+    i = np.minimum(i, len(keys) - 1)
+    return np.where(keys[i] == items, i, -1)
+
+
+class _Window:
+    """A vertex set W with ``Q_WW``, its core, the free mask, ``lam w`` and the constraint terms."""
+
+    def __init__(self, prob, W, is_free, pm):
+        self.W = W
+        self.Q, self.core = _submatrix(prob.Q, W, pm)
+        self.free = is_free[W]
+        self.w = prob.w[W]
+        self.lw = prob.lam * self.w
+        cpos = _positions(W, prob.C)
+        inw = cpos >= 0
+        self.uC = np.zeros(len(W))
+        self.uC[cpos[inw]] = prob.p[inw]
+        self.qc = self.Q @ self.uC                       # (Q_WC p), exact on W's rows next to the handles
+        self.absC = float(np.dot(self.w[cpos[inw]], np.abs(prob.p[inw])))
+
+    def locate(self, S):
+        """Window positions of sorted S, and whether all of S lies in the core."""
+        return K.locate(self.W, self.core, S)
+
+
+def _check_stop(should_stop):
+    if should_stop is not None and should_stop():
+        from lqh.errors import Cancelled
+        raise Cancelled("the solve was superseded by a newer request")
+
+
+# ----- the interior point ----------------------------------------------------------------------
+def interior_point(Qw, q, lw, max_iter, should_stop=None):
+    """Mehrotra predictor-corrector for ``min u^T Qw u + q^T u + sum lw |u|`` (u unconstrained).
+
+    With ``u = a - b``, ``a, b >= 0`` and multipliers ``za, zb``, each Newton
+    system reduces to ``(2 Qw + diag(Da Db / (Da + Db))) du = r`` with
+    ``Da = za / a``, ``Db = zb / b``: Qw's pattern, one symbolic analysis.
+    Works in Jacobi-scaled variables. Stops when the complementarity gap
+    ``mu`` is tiny, or when the sign pattern (``a > za``: positive, ``b > zb``:
+    negative, else zero) has held for two iterations at a small gap.
+
+    Returns ``(signs (k,) in {-1, 0, 1}, iterations)``.
+    """
+    k = Qw.shape[0]
+    d = 1.0 / np.sqrt(Qw.diagonal())
+    Qs = sp.csr_matrix(sp.diags(d) @ Qw @ sp.diags(d))
+    Qs.sort_indices()
+    qs, ls = q * d, lw * d
+    rows = np.repeat(np.arange(k), np.diff(Qs.indptr))
+    diag_pos = np.flatnonzero(rows == Qs.indices)
+    base = 2.0 * Qs.data
+    fac = None
+    scale = float(np.max(ls))
+    a = np.ones(k)
+    b = np.ones(k)
+    za = np.full(k, scale)
+    zb = np.full(k, scale)
+    N = 2 * k
+    last = None
+    stable = 0
+    it = 0
+    pattern = np.zeros(k, dtype=np.int8)
+
+    def step_to_bound(x, dx):
+        neg = dx < 0
+        return min(1.0, float(np.min(-x[neg] / dx[neg]))) if neg.any() else 1.0
+
+    for it in range(1, max_iter + 1):
+        _check_stop(should_stop)
+        gq = 2.0 * (Qs @ (a - b)) + qs
+        r1 = gq + ls - za                   # dual residuals of the a and b blocks
+        r2 = -gq + ls - zb
+        mu = (a @ za + b @ zb) / N
+        pattern = (a > za).astype(np.int8) - (b > zb).astype(np.int8)
+        stable = stable + 1 if last is not None and np.array_equal(pattern, last) else 0
+        last = pattern
+        if mu < 1e-9 * scale or (stable >= _SETTLE[0] and mu < _SETTLE[1] * scale):
+            break
+        Da, Db = za / a, zb / b
+        Dab = Da + Db
+        data = base.copy()
+        data[diag_pos] += Da * Db / Dab
+        if fac is None:
+            fac = SymbolicCholesky(sp.csr_matrix((data, Qs.indices, Qs.indptr), shape=(k, k)))
+        else:
+            fac.factor(data)
+
+        def newton(ca, cb):
+            # complementarity targets a za = ca, b zb = cb; the z's eliminated
+            R1 = -r1 + ca / a - za
+            R2 = -r2 + cb / b - zb
+            rp = R1 + R2
+            dlt = fac.solve(R1 - Da * rp / Dab)
+            da = (rp + Db * dlt) / Dab
+            db = (rp - Da * dlt) / Dab
+            return da, db, (ca - za * da) / a - za, (cb - zb * db) / b - zb
+
+        da, db, dza, dzb = newton(np.zeros(k), np.zeros(k))          # predictor (affine scaling)
+        ap = min(step_to_bound(a, da), step_to_bound(b, db))
+        ad = min(step_to_bound(za, dza), step_to_bound(zb, dzb))
+        mu_aff = ((a + ap * da) @ (za + ad * dza) + (b + ap * db) @ (zb + ad * dzb)) / N
+        sigma = (mu_aff / mu) ** 3
+        da, db, dza, dzb = newton(sigma * mu - da * dza, sigma * mu - db * dzb)   # corrector
+        al = 0.995 * min(step_to_bound(a, da), step_to_bound(b, db), step_to_bound(za, dza),
+                         step_to_bound(zb, dzb))
+        al = min(1.0, al)                   # one step length: the QP's dual residual couples u and z
+        a, b, za, zb = a + al * da, b + al * db, za + al * dza, zb + al * dzb
+    return pattern.astype(np.float64), it
+
+
+# ----- the exact polish ------------------------------------------------------------------------
+class LargeResult:
+    """What a large-region solve ended with (the fields the local solver's results carry)."""
+
+    def __init__(self, S, s):
+        self.S, self.s, self.x = S, s, np.zeros(len(S))
+        self.converged = False
+        self.status, self.msg = "inaccurate", "large-region solve: no convergence in the iteration budget"
+        self.it = self.nfact = 0
+        self.kkt = self.energy = None
+        self.ipm_iterations = 0
+        self.polish_iterations = 0
+        self.windows = []
+
+
+def _kkt(g, Sl, s, lw, viol):
+    stat = np.abs(g[Sl] + lw[Sl] * s) / lw[Sl]
+    return float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
+
+
+def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None):
+    """Exact PDAS from ``(S, s)`` with a fresh factor per iteration; fills ``res`` and returns it.
+
+    The window is ``margin`` rings of Q around the support and the handles,
+    rebuilt whenever the support leaves its core, so ``g = 2 Q u`` measured on
+    it is the whole mesh's and the certificate is the whole-mesh KKT residual.
+    """
+    tol = prob.tol
+    thr = min(tol, 1e-6) * 1e-3             # enter when the violation exceeds this (as the local solver)
+    seen = set()
+    damped = False
+    win = None
+    it = 0
+    while it < settings.polish_iter:
+        _check_stop(should_stop)
+        it += 1
+        Sl, inside = (None, False) if win is None else win.locate(S)
+        if not inside:
+            W = K.dilate(prob.Q.indptr, prob.Q.indices, np.union1d(S, nzC).astype(np.int64), settings.margin, pm)
+            win = _Window(prob, W, is_free, pm)
+            Sl = win.locate(S)[0]
+        lw = win.lw
+        x = np.zeros(0)
+        fac = None
+        if len(S):
+            Qss = win.Q[Sl][:, Sl]
+            fac = SymbolicCholesky(Qss)
+            res.nfact += 1
+            x = fac.solve(-win.qc[Sl] - 0.5 * lw[Sl] * s)
+        uW, y, quad, l1, viol, wrong, entering = K.evaluate(
+            win.Q.indptr, win.Q.indices, win.Q.data, win.uC, Sl, x, s, lw, win.w, win.free, thr)
+        g = 2.0 * y
+        if not wrong.any() and not entering.size:
+            res.converged = True
+            kkt = _kkt(g, Sl, s, lw, viol)
+            off = win.free.copy()
+            off[Sl] = False
+            for _ in range(3):              # iterative refinement against the solve's own residual
+                if kkt <= 1e-3 * tol or fac is None:
+                    break
+                x2 = x + fac.solve(-(0.5 * g[Sl] + 0.5 * lw[Sl] * s))
+                uW[Sl] = x2
+                y2 = win.Q @ uW
+                g2 = 2.0 * y2
+                viol2 = np.zeros(len(win.W))
+                viol2[off] = np.maximum(np.abs(g2[off]) - lw[off], 0.0) / lw[off]
+                kkt2 = _kkt(g2, Sl, s, lw, viol2)
+                if not kkt2 < kkt or np.any(np.sign(x2) != s):
+                    uW[Sl] = x
+                    break
+                x, y, g, viol, kkt = x2, y2, g2, viol2, kkt2
+            res.S, res.s, res.x = S, s, x
+            res.kkt = kkt
+            res.energy = float(np.dot(uW, y)) + prob.lam * (float(np.dot(win.w[Sl], np.abs(x))) + win.absC)
+            if kkt <= tol:
+                res.status, res.msg = "solved", ""
+            else:
+                res.status = "inaccurate"
+                res.msg = f"KKT residual {kkt:.1e} > tol (ill-conditioned support system)"
+            break
+        if not damped:
+            sig = hash((S.tobytes(), s.tobytes()))
+            if sig in seen or it > settings.full_steps:
+                damped = True
+            seen.add(sig)
+        keep = ~wrong
+        nwrong = int(wrong.sum())
+        if damped and nwrong + entering.size > 8:
+            # only the larger half of the changes: leaving ranked by |x_i| Q_ii / lam w_i (how far a
+            # sign flip is from zero), entering by relative violation
+            diag = win.Q.diagonal()[Sl]
+            sw = np.where(wrong, np.abs(x) * diag / lw[Sl], -1.0)
+            se = viol[entering]
+            cut = np.sort(np.concatenate([sw[wrong], se]))[::-1][max(8, (nwrong + entering.size) // 2) - 1]
+            keep = ~wrong | (sw < cut)
+            entering = entering[se >= cut]
+        S_new = np.concatenate([S[keep], win.W[entering]])
+        s_new = np.concatenate([s[keep], -np.sign(g[entering])])
+        order = np.argsort(S_new)
+        S, s = S_new[order], s_new[order]
+        res.S, res.s, res.x = S, s, np.zeros(len(S))
+    res.polish_iterations += it
+    return res
+
+
+def _grow(L, seeds, size, min_rings, pm):
+    """``seeds`` grown ring by ring along ``L``'s pattern (mesh edges) until it has ``size`` vertices
+    (or the component ends), and by at least ``min_rings`` rings."""
+    cur = np.unique(seeds).astype(np.int64)
+    front = cur
+    rings = 0
+    while front.size and (len(cur) < size or rings < min_rings):
+        nb = K.dilate(L.indptr, L.indices, front, 1, pm)
+        front = nb[_positions(cur, nb) < 0]
+        cur = np.union1d(cur, front)
+        rings += 1
+    return cur
+
+
+# ----- the method ------------------------------------------------------------------------------
+def solve_cold(prob, guess, is_free, pm, nzC, settings=None, should_stop=None):
+    """Cold solve from the scaling-law guess ``guess`` (sorted vertices): window, interior point, polish.
+
+    ``is_free`` : (n,) bool mask of ``prob.free``; ``pm`` : an all -1 int
+    scratch of n entries (the local solver's position map); ``nzC`` : the
+    sorted constraints with non-zero values; ``should_stop`` : optional callable, True raises
+    :class:`lqh.errors.Cancelled` (checked once per iteration). Returns a :class:`LargeResult`.
+    """
+    st = settings or SETTINGS
+    Q = prob.Q
+    L = prob.E.L if prob.E is not None else Q
+    res = LargeResult(np.zeros(0, dtype=np.int64), np.zeros(0))
+    seeds = np.union1d(np.asarray(guess, dtype=np.int64), nzC).astype(np.int64)
+    target = st.window_size * len(seeds)
+    S = s = None
+    for _ in range(st.regrow + 1):
+        W = _grow(L, seeds, target, st.margin, pm)
+        Wf = W[is_free[W]]
+        win = _Window(prob, W, is_free, pm)
+        fpos = _positions(W, Wf)
+        Qff = win.Q[fpos][:, fpos]
+        signs, its = interior_point(Qff, 2.0 * win.qc[fpos], win.lw[fpos], st.ipm_iter, should_stop)
+        res.ipm_iterations += its
+        res.nfact += its
+        res.windows.append(len(Wf))
+        nz = signs != 0
+        S, s = Wf[nz], signs[nz]
+        # the window was large enough when the support stays off its edge (a ring of Q inside);
+        # a support cut by the window reaches it
+        reach = K.dilate(Q.indptr, Q.indices, S, 1, pm)
+        if np.all(_positions(W, reach) >= 0):
+            break
+        seeds = np.union1d(S, nzC).astype(np.int64)
+        target = st.regrow_size * len(seeds)
+    res.S, res.s = S, s
+    polish(prob, S, s, is_free, pm, nzC, st, res, should_stop)
+    res.it = res.ipm_iterations + res.polish_iterations
+    return res

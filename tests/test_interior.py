@@ -1,0 +1,179 @@
+"""The large-region method (lqh.solvers.interior): interior point on a window, exact polish.
+
+The method is forced on small meshes (its threshold set to 0) so that an
+independent reference (Clarabel on the whole mesh) is affordable; every case
+checks that the method itself produced the certified field (not the
+active-set method the local solver falls back to).
+"""
+import numpy as np
+import pytest
+
+import lqh
+from lqh.core.energy import kkt_residual, objective
+from lqh.core.fields import LocalizedField
+from lqh.core.shapes import grid, icosphere
+from lqh.solvers import interior
+from lqh.solvers.local import lam_for_radius
+
+from reference import assert_matches_reference
+
+
+@pytest.fixture
+def forced(monkeypatch):
+    """The method for every cold solve; yields the list of its results (one per call)."""
+    calls = []
+    real = interior.solve_cold
+
+    def spy(*args, **kwargs):
+        r = real(*args, **kwargs)
+        calls.append(r)
+        return r
+
+    monkeypatch.setattr(interior, "solve_cold", spy)
+    monkeypatch.setattr(interior.SETTINGS, "min_guess", 0)
+    return calls
+
+
+def _check(field, handles, values, lam, calls, fixed=None):
+    res = field.solve(handles, values, lam, fixed=fixed)
+    assert calls and calls[-1].status == "solved", "the large-region method did not certify"
+    assert res.status == "solved" and res.solver == "local"
+    prob = field.problem(handles, values, lam, fixed=fixed)
+    assert kkt_residual(prob.Q, prob.w, prob.lam, res.u, prob.free) <= prob.tol
+    assert_matches_reference(prob, res.u)
+    return res
+
+
+def _lam(field, handle, p, fraction):
+    E = field.E
+    return lam_for_radius(E, handle, p, np.sqrt(fraction * E.area / np.pi))
+
+
+@pytest.mark.parametrize("energy", ["biharmonic", "harmonic"])
+@pytest.mark.parametrize("disc", ["consistent", "paper"])
+def test_matches_clarabel_both_energies_and_discretizations(forced, energy, disc):
+    V, F = icosphere(3)
+    field = LocalizedField(V, F, energy, disc)
+    lam = _lam(field, 0, 1.0, 0.3)
+    res = _check(field, [0], [1.0], lam, forced)
+    assert 0 < res.support.size < len(V)
+    assert forced[-1].ipm_iterations > 0
+
+
+def test_mixed_sign_handles_and_fixed_vertices(forced):
+    V, F = icosphere(4)
+    field = LocalizedField(V, F)
+    far = int(np.argmin(V @ V[0]))
+    lam = _lam(field, 0, 1.0, 0.15)
+    res = _check(field, [0, far, 5], [1.0, -0.7, 0.4], lam, forced, fixed=[100, 200])
+    assert (res.u > 0).any() and (res.u < 0).any()
+    assert res.u[100] == 0 and res.u[200] == 0
+
+
+def test_boundaries_and_several_components(forced):
+    V1, F1 = grid(30, 30)                                    # one boundary loop
+    V2, F2 = icosphere(3)
+    V = np.vstack([V1, V2 + [3.0, 0, 0]])
+    F = np.vstack([F1, F2 + len(V1)])
+    field = LocalizedField(V, F)
+    corner_side = int(np.argmin(np.linalg.norm(V[:len(V1)] - [0.1, 0.5, 0], axis=1)))
+    lam = _lam(field, corner_side, 1.0, 0.1)
+    res = _check(field, [corner_side, len(V1)], [1.0, -0.5], lam, forced)
+    assert np.any(res.u[:len(V1)] != 0) and np.any(res.u[len(V1):] != 0)
+
+
+def test_a_window_too_small_is_regrown(forced, monkeypatch):
+    """A guess far too small (window 1.1x of it): the support reaches the window's edge, the
+    window grows around it, and the field still matches the reference."""
+    monkeypatch.setattr(interior.SETTINGS, "window_size", 1.0)
+    monkeypatch.setattr(interior.SETTINGS, "margin", 1)
+    V, F = icosphere(4)
+    field = LocalizedField(V, F)
+    lam = _lam(field, 0, 1.0, 0.2)
+    backend = field.backend("local")
+    monkeypatch.setattr(backend, "guess_shrink", 0.3)
+    _check(field, [0], [1.0], lam, forced)
+    assert len(forced[-1].windows) > 1
+
+
+def test_without_cholmod_the_other_factors_serve(forced, monkeypatch):
+    monkeypatch.setattr(interior, "_cholmod", None)
+    V, F = icosphere(3)
+    field = LocalizedField(V, F)
+    _check(field, [0], [1.0], _lam(field, 0, 1.0, 0.3), forced)
+
+
+def test_a_failed_polish_hands_over_to_the_active_set_method(forced, monkeypatch):
+    monkeypatch.setattr(interior.SETTINGS, "polish_iter", 0)
+    V, F = icosphere(3)
+    field = LocalizedField(V, F)
+    lam = _lam(field, 0, 1.0, 0.3)
+    res = field.solve([0], [1.0], lam)
+    assert forced and forced[-1].status != "solved"
+    assert res.status == "solved" and res.solver == "local"
+    assert_matches_reference(field.problem([0], [1.0], lam), res.u)
+
+
+def test_deterministic_counts(forced):
+    V, F = icosphere(4)
+    field = LocalizedField(V, F)
+    lam = _lam(field, 0, 1.0, 0.2)
+    a = LocalizedField(V, F, E=field.E).solve([0], [1.0], lam)
+    b = LocalizedField(V, F, E=field.E).solve([0], [1.0], lam)
+    assert np.array_equal(a.u, b.u) and a.iterations == b.iterations and a.factorizations == b.factorizations
+
+
+def test_cancel_stops_the_solve(forced):
+    from lqh.errors import Cancelled
+    V, F = icosphere(3)
+    field = LocalizedField(V, F)
+    field.should_stop = lambda: True
+    with pytest.raises(Cancelled):
+        field.solve([0], [1.0], _lam(field, 0, 1.0, 0.3))
+
+
+def test_threshold_leaves_small_supports_to_the_active_set_method(monkeypatch):
+    calls = []
+    monkeypatch.setattr(interior, "solve_cold", lambda *a, **k: calls.append(1))
+    V, F = icosphere(4)
+    field = LocalizedField(V, F)
+    res = field.solve([0], [1.0], _lam(field, 0, 1.0, 0.05))
+    assert res.status == "solved" and not calls
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fraction", [0.14, 0.3])
+def test_large_support_matches_the_active_set_method(fraction):
+    """40k icosphere, supports of ~6k and ~13k: the method (default threshold) against the
+    active-set method on the same problem: same support, objective to 1e-9, both certified."""
+    V, F = icosphere(6)
+    field = LocalizedField(V, F)
+    lam = _lam(field, 0, 0.3, fraction)
+    calls = []
+    real = interior.solve_cold
+
+    def spy(*a, **k):
+        r = real(*a, **k)
+        calls.append(r)
+        return r
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(interior, "solve_cold", spy)
+    try:
+        res = field.solve([0], [0.3], lam)
+    finally:
+        mp.undo()
+    assert calls and calls[-1].status == "solved"
+    mp.setattr(interior.SETTINGS, "min_guess", 10 ** 9)
+    try:
+        ref = LocalizedField(V, F, E=field.E).solve([0], [0.3], lam)
+    finally:
+        mp.undo()
+    prob = field.problem([0], [0.3], lam)
+    for r in (res, ref):
+        assert r.status == "solved"
+        assert kkt_residual(prob.Q, prob.w, prob.lam, r.u, prob.free) <= prob.tol
+    np.testing.assert_array_equal(res.support, ref.support)
+    o1, o2 = objective(prob.Q, prob.w, lam, res.u), objective(prob.Q, prob.w, lam, ref.u)
+    assert abs(o1 - o2) <= 1e-9 * abs(o2)
+    assert lqh is not None
