@@ -8,7 +8,6 @@ active-set method the local solver falls back to).
 import numpy as np
 import pytest
 
-import lqh
 from lqh.core.energy import kkt_residual, objective
 from lqh.core.fields import LocalizedField
 from lqh.core.shapes import grid, icosphere
@@ -176,4 +175,3 @@ def test_large_support_matches_the_active_set_method(fraction):
     np.testing.assert_array_equal(res.support, ref.support)
     o1, o2 = objective(prob.Q, prob.w, lam, res.u), objective(prob.Q, prob.w, lam, ref.u)
     assert abs(o1 - o2) <= 1e-9 * abs(o2)
-    assert lqh is not None

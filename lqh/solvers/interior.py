@@ -77,9 +77,11 @@ class LargeRegionSettings:
         undamped iterations (or a repeated active set) each iteration applies
         only the larger half of its changes.
     regrow : times the window may be grown when the support reaches its edge.
+    edge_polish : polish steps tried on a support that reached its window's
+        edge before the window is grown.
     """
 
-    min_guess: int = 2500
+    min_guess: int = 1500
     window_size: float = 1.75
     regrow_size: float = 1.5
     margin: int = 3
@@ -87,11 +89,11 @@ class LargeRegionSettings:
     polish_iter: int = 40
     full_steps: int = 8
     regrow: int = 3
+    edge_polish: int = 4
 
 
 #: The defaults the local solver uses.
 SETTINGS = LargeRegionSettings()
-_SETTLE = [2, 1e-5]
 
 
 def available():
@@ -204,7 +206,7 @@ def _check_stop(should_stop):
 
 
 # ----- the interior point ----------------------------------------------------------------------
-def interior_point(Qw, q, lw, max_iter, should_stop=None):
+def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
     """Mehrotra predictor-corrector for ``min u^T Qw u + q^T u + sum lw |u|`` (u unconstrained).
 
     With ``u = a - b``, ``a, b >= 0`` and multipliers ``za, zb``, each Newton
@@ -214,7 +216,7 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None):
     ``mu`` is tiny, or when the sign pattern (``a > za``: positive, ``b > zb``:
     negative, else zero) has held for two iterations at a small gap.
 
-    Returns ``(signs (k,) in {-1, 0, 1}, iterations)``.
+    Returns ``(signs (k,) in {-1, 0, 1}, iterations, factorisations)``.
     """
     k = Qw.shape[0]
     d = 1.0 / np.sqrt(Qw.diagonal())
@@ -224,16 +226,25 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None):
     rows = np.repeat(np.arange(k), np.diff(Qs.indptr))
     diag_pos = np.flatnonzero(rows == Qs.indices)
     base = 2.0 * Qs.data
-    fac = None
     scale = float(np.max(ls))
-    a = np.ones(k)
-    b = np.ones(k)
-    za = np.full(k, scale)
-    zb = np.full(k, scale)
+    # Starting point (Mehrotra's heuristic): u0 minimises the quadratic part alone (one solve with
+    # the pattern's analysis, reused below), split into a, b; multipliers at lam w, so that the
+    # dual residuals' sum r1 + r2 = 2 ls - za - zb is zero from the start; then both shifted so
+    # that no product a_i za_i is far from the mean. (A uniform start, a = b = 1 and z = max(ls),
+    # spent the first ~15 steps at step lengths 0.005-0.3 on the horse.)
+    fac = SymbolicCholesky(sp.csr_matrix((base, Qs.indices, Qs.indptr), shape=(k, k)))
+    u0 = fac.solve(-qs)
+    a, b = np.maximum(u0, 0.0), np.maximum(-u0, 0.0)
+    za, zb = ls.copy(), ls.copy()
+    xz = float(a @ za + b @ zb)
+    da0 = 0.5 * xz / float(za.sum() + zb.sum()) + 1e-12 * max(float(np.abs(u0).max()), 1.0)
+    dz0 = 0.5 * xz / float(a.sum() + b.sum() + 2 * k * da0)
+    a, b, za, zb = a + da0, b + da0, za + dz0, zb + dz0
     N = 2 * k
     last = None
     stable = 0
     it = 0
+    nfact = 1
     pattern = np.zeros(k, dtype=np.int8)
 
     def step_to_bound(x, dx):
@@ -249,16 +260,14 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None):
         pattern = (a > za).astype(np.int8) - (b > zb).astype(np.int8)
         stable = stable + 1 if last is not None and np.array_equal(pattern, last) else 0
         last = pattern
-        if mu < 1e-9 * scale or (stable >= _SETTLE[0] and mu < _SETTLE[1] * scale):
+        if mu < 1e-9 * scale or (stable >= 2 and mu < 1e-5 * scale):
             break
         Da, Db = za / a, zb / b
         Dab = Da + Db
         data = base.copy()
         data[diag_pos] += Da * Db / Dab
-        if fac is None:
-            fac = SymbolicCholesky(sp.csr_matrix((data, Qs.indices, Qs.indptr), shape=(k, k)))
-        else:
-            fac.factor(data)
+        fac.factor(data)
+        nfact += 1
 
         def newton(ca, cb):
             # complementarity targets a za = ca, b zb = cb; the z's eliminated
@@ -280,7 +289,9 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None):
                          step_to_bound(zb, dzb))
         al = min(1.0, al)                   # one step length: the QP's dual residual couples u and z
         a, b, za, zb = a + al * da, b + al * db, za + al * dza, zb + al * dzb
-    return pattern.astype(np.float64), it
+        if trace is not None:
+            trace.append((mu / scale, al, int(np.count_nonzero(pattern))))
+    return pattern.astype(np.float64), it, nfact
 
 
 # ----- the exact polish ------------------------------------------------------------------------
@@ -303,7 +314,7 @@ def _kkt(g, Sl, s, lw, viol):
     return float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
 
 
-def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None):
+def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None, max_iter=None):
     """Exact PDAS from ``(S, s)`` with a fresh factor per iteration; fills ``res`` and returns it.
 
     The window is ``margin`` rings of Q around the support and the handles,
@@ -316,7 +327,8 @@ def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None):
     damped = False
     win = None
     it = 0
-    while it < settings.polish_iter:
+    budget = settings.polish_iter if max_iter is None else max_iter
+    while it < budget:
         _check_stop(should_stop)
         it += 1
         Sl, inside = (None, False) if win is None else win.locate(S)
@@ -417,27 +429,31 @@ def solve_cold(prob, guess, is_free, pm, nzC, settings=None, should_stop=None):
     res = LargeResult(np.zeros(0, dtype=np.int64), np.zeros(0))
     seeds = np.union1d(np.asarray(guess, dtype=np.int64), nzC).astype(np.int64)
     target = st.window_size * len(seeds)
-    S = s = None
-    for _ in range(st.regrow + 1):
+    for k in range(st.regrow + 1):
         W = _grow(L, seeds, target, st.margin, pm)
         Wf = W[is_free[W]]
         win = _Window(prob, W, is_free, pm)
         fpos = _positions(W, Wf)
         Qff = win.Q[fpos][:, fpos]
-        signs, its = interior_point(Qff, 2.0 * win.qc[fpos], win.lw[fpos], st.ipm_iter, should_stop)
+        signs, its, nf = interior_point(Qff, 2.0 * win.qc[fpos], win.lw[fpos], st.ipm_iter, should_stop)
         res.ipm_iterations += its
-        res.nfact += its
+        res.nfact += nf
         res.windows.append(len(Wf))
         nz = signs != 0
         S, s = Wf[nz], signs[nz]
-        # the window was large enough when the support stays off its edge (a ring of Q inside);
-        # a support cut by the window reaches it
-        reach = K.dilate(Q.indptr, Q.indices, S, 1, pm)
-        if np.all(_positions(W, reach) >= 0):
+        # A window that cut the support shows it: the support reaches the window's last ring of mesh
+        # edges. The polish may still settle a support cut by a ring or two in a few steps (each one
+        # support-sized factorisation, against ~15 window-sized ones for a new interior point), so it
+        # tries `edge_polish` steps first; the window then grows around where it got to.
+        edge = ~K.submatrix(L.indptr, L.indices, L.data, W, pm)[3]
+        cut = bool(edge[_positions(W, S)].any())
+        last = k == st.regrow or not cut
+        polish(prob, S, s, is_free, pm, nzC, st, res, should_stop,
+               max_iter=st.polish_iter if last else st.edge_polish)
+        if last or res.status == "solved":
             break
-        seeds = np.union1d(S, nzC).astype(np.int64)
+        seeds = np.union1d(res.S, nzC).astype(np.int64)
         target = st.regrow_size * len(seeds)
-    res.S, res.s = S, s
-    polish(prob, S, s, is_free, pm, nzC, st, res, should_stop)
+        res.status, res.converged = "inaccurate", False
     res.it = res.ipm_iterations + res.polish_iterations
     return res
