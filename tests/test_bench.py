@@ -178,3 +178,31 @@ def test_deform_bench_rows_on_a_small_mesh():
     for size in (g["support_first"], g["support"]):
         assert abs(size - 300) <= 0.25 * 300, g
     assert "warm/bound" in format_table(rows)
+
+
+def test_large_bench_rows_and_table():
+    """``lqh bench --large`` machinery on a small mesh and small targets (structure, never timings)."""
+    from lqh.bench import large
+    wl = [("ico-4", lambda: lqh.icosphere(4))]
+    out = large.run_large(wl, targets=(300, 800, 5000), progress=None, calibration_steps=4)
+    rows = out["rows"]
+    assert [r["target_support"] for r in rows] == [300, 800]          # 5000 > 60% of 2,562 vertices
+    for r in rows:
+        assert abs(r["support"] - r["target_support"]) <= 0.2 * r["target_support"]
+        assert r["status"] == "solved" and r["warm_status"] == ["solved", "solved"]
+        assert r["kkt"] <= 1e-6
+        assert r["iterations"] >= 1 and r["factorizations"] >= 1
+        assert r["ratio_lower_bound"] == pytest.approx(r["cold_s"] / r["lower_bound_s"])
+        assert r["ratio_warm_lam_cold"] == pytest.approx(r["warm_lam_s"] / r["cold_s"])
+    text = large.format_large(out)
+    header = text.splitlines()[0]
+    for col in ("support", "cold", "warm lam+10%", "warm p+5%", "lower bd", "cold/LB", "iter", "fact"):
+        assert col in header
+    assert len(text.splitlines()) >= 4
+
+
+def test_large_bench_missing_mesh_exits_2(capsys):
+    from lqh.cli.main import main
+    assert main(["bench", "--large", "/nonexistent.obj"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "nonexistent" in err

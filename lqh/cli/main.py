@@ -108,11 +108,18 @@ def _add_bench(sub):
                    help="instead: warm drag steps of each deformation mode (lqh bench --deform)")
     p.add_argument("--warm", action="store_true",
                    help="also time an interactive drag (20 warm solves at +2%% each) per workload")
+    p.add_argument("--large", action="store_true",
+                   help="instead: large influence regions (supports of ~1k, 5k, 20k, 50k vertices) on a "
+                        "163,842-vertex icosphere and the given meshes: cold, warm after lam +10%% and p +5%%, "
+                        "the lower bound")
 
     def cmd_bench(args):
         if args.deform:
             from lqh.bench.deform import main as deform_main
             return deform_main(list(args.meshes) + (["--json"] if args.json else []))
+        if args.large:
+            from lqh.bench.large import cmd_large
+            return cmd_large(args)
         from lqh.bench.solver import cmd_bench as run
         return run(args)
 
