@@ -175,3 +175,22 @@ def test_large_support_matches_the_active_set_method(fraction):
     np.testing.assert_array_equal(res.support, ref.support)
     o1, o2 = objective(prob.Q, prob.w, lam, res.u), objective(prob.Q, prob.w, lam, ref.u)
     assert abs(o1 - o2) <= 1e-9 * abs(o2)
+
+
+def test_converged_short_of_tol_is_reported_with_its_residual(forced, monkeypatch):
+    """A tol below double precision's reach: the polish converges (support and signs settled) but
+    cannot certify; the backend reports that field as inaccurate with its residual, as the
+    active-set method does, without running the active-set method on top."""
+    from lqh.solvers.local import LocalBackend
+    runs = []
+    real_run = LocalBackend._run
+    monkeypatch.setattr(LocalBackend, "_run", lambda self, *a, **k: runs.append(1) or real_run(self, *a, **k))
+    V, F = icosphere(3)
+    field = LocalizedField(V, F)
+    lam = _lam(field, 0, 1.0, 0.3)
+    prob = field.problem([0], [1.0], lam, tol=1e-17)
+    out = field.backend("local").solve(prob)
+    assert forced[-1].converged and forced[-1].status == "inaccurate" and not runs
+    assert out.status == "inaccurate" and out.kkt is not None and out.kkt > 1e-17
+    ref = field.solve([0], [1.0], lam)                      # the same support at the default tol
+    np.testing.assert_array_equal(out.support, ref.support)

@@ -328,6 +328,8 @@ def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None, max_it
     win = None
     it = 0
     budget = settings.polish_iter if max_iter is None else max_iter
+    res.converged, res.kkt, res.energy = False, None, None
+    res.status, res.msg = "inaccurate", "large-region solve: no convergence in the iteration budget"
     while it < budget:
         _check_stop(should_stop)
         it += 1
@@ -454,6 +456,5 @@ def solve_cold(prob, guess, is_free, pm, nzC, settings=None, should_stop=None):
             break
         seeds = np.union1d(res.S, nzC).astype(np.int64)
         target = st.regrow_size * len(seeds)
-        res.status, res.converged = "inaccurate", False
     res.it = res.ipm_iterations + res.polish_iterations
     return res

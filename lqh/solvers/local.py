@@ -422,10 +422,11 @@ class LocalBackend:
             r = None
             if len(S) >= interior.SETTINGS.min_guess:
                 # a large predicted region (issue 18): interior point on a window, then an exact
-                # polish (lqh.solvers.interior); the active-set method goes on from it if it fails
+                # polish (lqh.solvers.interior); the active-set method goes on from where it got to
+                # if the polish did not converge
                 big = interior.solve_cold(prob, S, self._is_free, self._pm, nzC, should_stop=self.should_stop)
-                if big.status == "solved":
-                    r = big
+                if big.kkt is not None:
+                    r = big      # certified, or converged short of tol (as _run reports an ill-conditioned system)
                 else:
                     S, s = big.S, big.s
             if r is None:
