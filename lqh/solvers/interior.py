@@ -213,8 +213,12 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
     system reduces to ``(2 Qw + diag(Da Db / (Da + Db))) du = r`` with
     ``Da = za / a``, ``Db = zb / b``: Qw's pattern, one symbolic analysis.
     Works in Jacobi-scaled variables. Stops when the complementarity gap
-    ``mu`` is tiny, or when the sign pattern (``a > za``: positive, ``b > zb``:
-    negative, else zero) has held for two iterations at a small gap.
+    ``mu`` is below 1e-12 of the largest ``lw`` (scaled), or when the sign
+    pattern (``a > za``: positive, ``b > zb``: negative, else zero) has held
+    for two iterations below 1e-8. Stopping at 1e-9 / 1e-5 saved 0-2
+    iterations on 3k-17k supports, but on a 43k support left ~10k signs of
+    the rim's faint bands wrong, which the polish did not settle in 40 steps
+    (with the tighter gap it certifies in one).
 
     Returns ``(signs (k,) in {-1, 0, 1}, iterations, factorisations)``.
     """
@@ -260,7 +264,7 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
         pattern = (a > za).astype(np.int8) - (b > zb).astype(np.int8)
         stable = stable + 1 if last is not None and np.array_equal(pattern, last) else 0
         last = pattern
-        if mu < 1e-9 * scale or (stable >= 2 and mu < 1e-5 * scale):
+        if mu < 1e-12 * scale or (stable >= 2 and mu < 1e-8 * scale):
             break
         Da, Db = za / a, zb / b
         Dab = Da + Db
