@@ -96,7 +96,8 @@ def test_a_window_too_small_is_regrown(forced, monkeypatch):
 
 
 def test_without_cholmod_the_other_factors_serve(forced, monkeypatch):
-    monkeypatch.setattr(interior, "_cholmod", None)
+    monkeypatch.setattr(interior, "_CVX", [None])
+    assert not interior.available()
     V, F = icosphere(3)
     field = LocalizedField(V, F)
     _check(field, [0], [1.0], _lam(field, 0, 1.0, 0.3), forced)

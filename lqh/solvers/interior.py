@@ -49,11 +49,23 @@ import scipy.sparse as sp
 from lqh.solvers.base import CholeskyFactor, splu_spd
 from lqh.solvers.kernels import K
 
-try:                                    # CHOLMOD with separate symbolic and numeric phases
-    import cvxopt as _cvxopt
-    import cvxopt.cholmod as _cholmod
-except ImportError:                     # pragma: no cover - an optional speed-up
-    _cvxopt = _cholmod = None
+_CVX = []
+
+
+def _cvx():
+    """``(cvxopt, cvxopt.cholmod)`` imported on first use (25 ms, which one-shot commands whose
+    regions are small need not pay), or None when cvxopt is not installed."""
+    if not _CVX:
+        try:
+            import cvxopt
+            import cvxopt.cholmod
+        except ImportError:             # pragma: no cover - a declared dependency; other factors serve
+            _CVX.append(None)
+        else:
+            cvxopt.cholmod.options["supernodal"] = 2       # supernodal factorisation
+            cvxopt.cholmod.options["postorder"] = True
+            _CVX.append((cvxopt, cvxopt.cholmod))
+    return _CVX[0]
 
 
 @dataclass
@@ -98,7 +110,7 @@ SETTINGS = LargeRegionSettings()
 
 def available():
     """True when CHOLMOD (cvxopt) is importable: the method's factorisations are then cheap."""
-    return _cholmod is not None
+    return _cvx() is not None
 
 
 # ----- sparse Cholesky with a reusable symbolic analysis ----------------------------------------
@@ -115,23 +127,26 @@ class SymbolicCholesky:
         A = sp.csr_matrix(A)
         self.n = A.shape[0]
         self._indptr, self._indices = A.indptr, A.indices
+        self._cv = _cvx()
         rows = np.repeat(np.arange(self.n), np.diff(A.indptr))
-        if _cholmod is not None:
+        if self._cv is not None:
+            cvxopt, cholmod = self._cv
             # CSR upper triangle = CSC lower triangle of the symmetric matrix
             self._lower = A.indices >= rows
-            self._I = _cvxopt.matrix(A.indices[self._lower].astype(np.int64))
-            self._J = _cvxopt.matrix(rows[self._lower].astype(np.int64))
-            self._F = _cholmod.symbolic(self._cvx(A.data), uplo="L")
+            self._I = cvxopt.matrix(A.indices[self._lower].astype(np.int64))
+            self._J = cvxopt.matrix(rows[self._lower].astype(np.int64))
+            self._F = cholmod.symbolic(self._to_cvx(A.data), uplo="L")
         self._f = None
         self.factor(A.data)
 
-    def _cvx(self, data):
-        return _cvxopt.spmatrix(_cvxopt.matrix(np.ascontiguousarray(data[self._lower], dtype=np.float64)),
-                                self._I, self._J, (self.n, self.n))
+    def _to_cvx(self, data):
+        cvxopt = self._cv[0]
+        return cvxopt.spmatrix(cvxopt.matrix(np.ascontiguousarray(data[self._lower], dtype=np.float64)),
+                               self._I, self._J, (self.n, self.n))
 
     def factor(self, data):
-        if _cholmod is not None:
-            _cholmod.numeric(self._cvx(data), self._F)
+        if self._cv is not None:
+            self._cv[1].numeric(self._to_cvx(data), self._F)
             return
         A = sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n, self.n))
         try:
@@ -140,23 +155,11 @@ class SymbolicCholesky:
             self._f = splu_spd(A.T)
 
     def solve(self, b):
-        if _cholmod is not None:
-            B = _cvxopt.matrix(np.array(b, dtype=np.float64))
-            _cholmod.solve(self._F, B)
+        if self._cv is not None:
+            B = self._cv[0].matrix(np.array(b, dtype=np.float64))
+            self._cv[1].solve(self._F, B)
             return np.array(B).ravel()
         return self._f.solve(np.asarray(b, dtype=np.float64))
-
-
-def cholesky_options():
-    """CHOLMOD's options as this module sets them (supernodal, postordered); None without cvxopt."""
-    if _cholmod is None:
-        return None
-    _cholmod.options["supernodal"] = 2
-    _cholmod.options["postorder"] = True
-    return dict(_cholmod.options)
-
-
-cholesky_options()
 
 
 # ----- windows ---------------------------------------------------------------------------------
