@@ -9,34 +9,39 @@ predicted support is large, by a method whose cost is a fixed, small number
 of factorisations:
 
 1. **Window.** The scaling-law guess of the local solver (a geodesic disk
-   per handle) grown by a fraction of its own ring radius: a vertex set
-   ``W`` expected to hold the whole support.
+   per handle at 0.85 of the law's radius) grown ring by ring along the
+   mesh's edges to ``window_size`` times its size: a vertex set ``W``
+   expected to hold the whole support.
 2. **Interior point on W** (:func:`interior_point`). ``u_W`` free, zero
    outside: ``min u^T Q_WW u + q^T u + sum lam w |u|``, written with the
    split ``u = a - b``, ``a, b >= 0`` as a bound-constrained QP and solved
-   by Mehrotra's predictor-corrector. Every Newton system reduces to
-   ``2 Q_WW + diag(D)`` (one per iteration, ``Q_WW``'s pattern: one
-   symbolic analysis serves them all). It stops when the sign pattern has
-   settled, typically after 15-25 iterations, which identifies the support
-   and its signs up to a few vertices.
+   by Mehrotra's predictor-corrector from Mehrotra's starting point. Every
+   Newton system reduces to ``2 Q_WW + diag(D)`` (``Q_WW``'s pattern: one
+   symbolic analysis serves them all). 13-24 iterations on 3k-43k supports
+   identify the support and its signs up to a few vertices.
 3. **Exact polish** (:func:`polish`). Primal-dual active set (PDAS), from
    the interior point's signs, with a fresh factorisation of the support
    system ``Q_SS`` per iteration, in windows that follow the support, and
    the KKT certificate of the *whole mesh* (``Q u`` vanishes beyond the
-   window, as in the local solver). From the interior point's guess it
-   usually converges in 1-3 iterations. Zeros are exact: they are never
-   computed.
-4. If the interior point's support reaches the window's edge (the window
-   was too small), the window is grown around it and step 2 repeats, at
-   most ``regrow`` times.
+   window, as in the local solver), refined against the solve's residual.
+   From the interior point's signs it converges in 1-3 iterations. Zeros
+   are exact: they are never computed.
+4. If the interior point's support reaches the window's last ring (the
+   window may have cut it), the polish gets ``edge_polish`` steps; if that
+   does not certify, the window is grown around where the polish got to and
+   step 2 repeats, at most ``regrow`` times.
+
+If the polish does not converge, the local solver's active-set method goes
+on from where it got to.
 
 Everything is deterministic: budgets are counts of iterations, never time.
 The knobs, with their defaults, are the fields of :class:`LargeRegionSettings`.
 
 Factorisations use CHOLMOD through cvxopt when it is installed: its
 symbolic analysis is reused across the interior point's iterations, and its
-supernodal numeric factorisation of these systems was 3-5x cheaper than
-SuperLU's or cholespy's in this benchmark (see the README's solver section).
+supernodal factorisation of these support systems is 2.4-4.2x cheaper
+than SuperLU's and 3.6-5x cheaper than cholespy's (5k and 20k supports on
+a 163k icosphere and the horse), and 4-11x with the analysis kept.
 Without cvxopt, cholespy, then SuperLU, serve, at a higher cost.
 """
 from __future__ import annotations
