@@ -84,8 +84,6 @@ def lower_bounds(E, res, handle, p, lam, repeats=1):
 def run_large(workloads, targets=TARGETS, repeats=1, p=1.0, progress=sys.stderr,
               calibration_steps=CALIBRATION_STEPS):
     """Benchmark each (name, loader) at each target support; returns ``{"rows": [...], "notes": [...]}``."""
-    from lqh.solvers.local import warm_up
-    warm_up()
     rows = []
     for name, load in workloads:
         V, F = load()
