@@ -35,6 +35,8 @@ ENERGIES = ("biharmonic", "harmonic")
 DISCRETIZATIONS = ("consistent", "paper")
 SOLVERS = ("auto", "local", "osqp", "clarabel")
 SESSION_VERSION = 1
+PREVIEW_AFTER = 0.2                # seconds: a slower exact solve is previewed on a coarse proxy first
+PREVIEW_FACES = 40_000             # meshes with more faces get a coarse proxy for previews
 
 
 # ---------------------------------------------------------------------------
@@ -284,6 +286,7 @@ class SolveReply:
     error: str = None               # one line, when the solve could not run
     ok: bool = False
     magnitude: np.ndarray = None    # |U_i|, for the colormap
+    preview: bool = False           # a coarse proxy's deformation, shown until the exact one replaces it
     boundary: tuple = None          # (nodes (k,3), edges (e,2)) of the support's outer boundary
     islands: np.ndarray = None      # still vertices inside the region (exact zeros where the field changes sign)
 
@@ -453,6 +456,11 @@ class SolverWorker:
         self.setting_up = True             # the worker builds the default energy first
         self._boundary = None              # (support, boundary_indices, islands) of the last reply
         self._current = (None, 0.0)
+        self.preview_after = PREVIEW_AFTER  # an exact solve expected to take longer than this is previewed
+        self._proxy = None                  # lqh.deform.preview.CoarseProxy, once built
+        self._proxy_job = None              # (job, box) building it in a process of its own
+        self._exact_seconds = {}            # a request's key (see _solve) -> its last exact solve's time
+        self._previewed = False             # the running solve was previewed: a newer edit cancels it
         self._thread = threading.Thread(target=self._run, name="lqh-solver", daemon=True)
         self._thread.start()
 
@@ -486,6 +494,7 @@ class SolverWorker:
         except Exception:                      # a bad mesh shows its error at the first solve instead
             pass
         kernels.compile_in_background()        # numpy kernels serve until the compiled ones are ready
+        self._start_proxy()
         self.setting_up = False
         self._emit("ready")
         while True:
@@ -516,6 +525,50 @@ class SolverWorker:
         if self.events is not None:
             self.events(event)
 
+    # -- previews of slow solves ----------------------------------------
+    def _start_proxy(self):
+        """Build the coarse proxy for previews in a process of its own, for meshes of over PREVIEW_FACES
+        faces (smaller ones solve large regions fast enough)."""
+        from lqh.deform.preview import CoarseProxy
+        if len(self.mesh.F) > PREVIEW_FACES and self.preview_after < float("inf"):
+            self._proxy_job = run_in_process(CoarseProxy.build_parts, self.mesh.V, self.mesh.F, name="lqh-proxy")
+
+    @property
+    def previews_ready(self):
+        """True once the coarse proxy is built (large meshes), so slow solves are previewed."""
+        return self._ready_proxy() is not None
+
+    def _ready_proxy(self):
+        if self._proxy is None and self._proxy_job is not None and not self._proxy_job[0].is_alive():
+            from lqh.deform.preview import CoarseProxy
+            job, box = self._proxy_job
+            self._proxy_job = None
+            if "out" in box:
+                self._proxy = CoarseProxy(self.mesh.V, self.mesh.F, parts=box["out"])
+        return self._proxy
+
+    def _preview(self, req, key):
+        """The coarse proxy's deformation for ``req``, when its exact solve is expected to be slow: the
+        last exact solve with the same ``key`` (the same request but for the drag) took longer than
+        ``preview_after``, or there was none yet. None otherwise (or while the proxy is not built)."""
+        e, p = req.edit, req.params
+        if p.mode == "global" or not e.handles or self._exact_seconds.get(key, float("inf")) <= self.preview_after:
+            return None
+        proxy = self._ready_proxy()
+        if proxy is None:
+            return None
+        rot = None if e.rotation is None else [np.asarray(e.rotation, dtype=np.float64).reshape(3, 3)]
+        pv = proxy.deform([list(e.handles)], [np.asarray(e.offset, dtype=np.float64)], rotations=rot,
+                          fixed=list(e.fixed) if e.fixed else (), lam=None if p.use_radius else p.lam,
+                          radius=p.radius if p.use_radius else None, mode=p.mode, energy=p.energy,
+                          discretization=p.discretization)
+        mag = np.sqrt((pv.U ** 2).sum(axis=1))
+        stats = {"status": "preview", "solver": f"coarse proxy ({pv.proxy_vertices:,} vertices)",
+                 "support_size": int(np.count_nonzero(mag)), "iterations": 0, "kkt_residual": None,
+                 "solve_seconds": pv.seconds, "lam": None if p.use_radius else p.lam,
+                 "radius": p.radius if p.use_radius else None, "mode": p.mode}
+        return SolveReply(req, V=pv.V, U=pv.U, stats=stats, ok=True, magnitude=mag, preview=True)
+
     def busy_seconds(self):
         """How long the running solve has been going (0 when idle)."""
         with self._lock:
@@ -532,7 +585,7 @@ class SolverWorker:
         if self._pending is None:
             return False
         req, t0 = self._current
-        return req.canonical or time.monotonic() - t0 > self.cancel_after
+        return req.canonical or self._previewed or time.monotonic() - t0 > self.cancel_after
 
     def _deformer(self, p):
         from lqh.deform.deformer import Deformer
@@ -558,6 +611,18 @@ class SolverWorker:
                               stats={"status": "no handles", "solver": "-", "support_size": 0, "iterations": 0,
                                      "kkt_residual": 0.0, "solve_seconds": 0.0, "lam": None, "radius": 0.0,
                                      "mode": p.mode})
+        # what a solve's cost depends on, but for the drag itself: a drag repeats the key, a new
+        # handle set, mode or radius (or lam) starts a new one, whose cost is not known yet
+        key = (tuple(e.handles), tuple(e.fixed), p.mode, p.energy, p.discretization, p.solver, p.use_radius,
+               p.radius if p.use_radius else p.lam)
+        self._previewed = False
+        try:
+            preview = self._preview(req, key)
+        except LqhError:
+            preview = None                             # the exact solve reports the problem
+        if preview is not None:
+            self.replies.put(preview)
+            self._previewed = True                     # a newer edit now cancels the exact solve
         d = self._deformer(p)
         d.set_handles([list(e.handles)], fixed=list(e.fixed) if e.fixed else None)
         rot = None if e.rotation is None else np.asarray(e.rotation).reshape(3, 3)
@@ -570,6 +635,7 @@ class SolverWorker:
             res = d.deform(lam=p.lam, mode=p.mode, canonical=req.canonical)
         stats = res.summary()
         stats["solve_seconds"] = time.perf_counter() - t0
+        self._exact_seconds[key] = stats["solve_seconds"]
         sup = res.support
         mag = np.zeros(len(res.U))
         mag[sup] = np.sqrt((res.U[sup] ** 2).sum(axis=1))     # the work follows the support

@@ -242,11 +242,13 @@ class App:
                 r = self.worker.replies.get_nowait()
             except Exception:
                 break
-            if newest is None or r.request.id > newest.request.id:
+            # an exact reply replaces its own request's preview, and both give way to newer requests
+            if newest is None or (r.request.id, not r.preview) > (newest.request.id, not newest.preview):
                 newest = r
         if newest is None:
             return
-        self._applied = max(self._applied, newest.request.id)
+        if not newest.preview:
+            self._applied = max(self._applied, newest.request.id)
         if newest.error or not newest.ok:
             why = newest.error or (f"{newest.stats['status']}: {newest.stats.get('message') or 'not certified'}")
             self.warning = f"solve failed, showing the last good result ({why})"
@@ -571,8 +573,11 @@ class App:
             psim.TextUnformatted("setting up the operators and the solver ...")
         elif self.solving:
             busy = self.worker.busy_seconds()
-            # a large region can take seconds: show that the solve is alive
-            psim.TextUnformatted(f"solving ... {busy:.1f} s" if busy >= 0.5 else "solving ...")
+            # a large region can take seconds: show that the solve is alive, and what is on screen meanwhile
+            if self.stats and self.stats.get("status") == "preview":
+                psim.TextUnformatted(f"preview ({self.stats['solver']}); exact solve {busy:.1f} s ...")
+            else:
+                psim.TextUnformatted(f"solving ... {busy:.1f} s" if busy >= 0.5 else "solving ...")
         elif self.stats:
             st = self.stats
             kkt = st.get("kkt_residual")

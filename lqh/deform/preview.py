@@ -55,13 +55,15 @@ class CoarseProxy:
     their own proxy (the preview is then the deformation itself, uncertified).
     """
 
-    def __init__(self, V, F, faces=PROXY_FACES):
+    def __init__(self, V, F, faces=PROXY_FACES, parts=None):
         import igl
 
         self.V = np.asarray(V, dtype=np.float64)
         self.F = np.asarray(F, dtype=np.int64)
         n = len(self.V)
-        if len(self.F) <= 2 * faces:
+        if parts is not None:                   # (Vc, Fc, P) built elsewhere (build_parts, in another process)
+            self.Vc, self.Fc, self.P = parts
+        elif len(self.F) <= 2 * faces:
             self.Vc, self.Fc = self.V, self.F
             self.P = sp.identity(n, format="csr")
         else:
@@ -72,6 +74,13 @@ class CoarseProxy:
             self.P = self._prolongation(V3, np.asarray(Vc, dtype=np.float64), self.Fc)
         self._nearest = cKDTree(self.Vc)
         self._deformers = {}
+
+    @staticmethod
+    def build_parts(V, F, faces=PROXY_FACES):
+        """``(Vc, Fc, P)`` of the proxy of ``(V, F)``: what ``CoarseProxy(V, F, parts=...)`` takes. A
+        module-level entry point for a process of its own (libigl holds the GIL while it decimates)."""
+        proxy = CoarseProxy(V, F, faces)
+        return proxy.Vc, proxy.Fc, proxy.P
 
     @staticmethod
     def _prolongation(V, Vc, Fc):

@@ -1,0 +1,61 @@
+"""The solver worker previews a slow solve on a coarse proxy before the exact result (issue 18's progressive
+app), and a newer edit cancels an exact solve that was previewed."""
+import time
+
+import numpy as np
+import pytest
+
+import lqh
+from lqh.app.state import PREVIEW_FACES, Edit, Params, SolveRequest, SolverWorker
+from lqh.core.mesh import Mesh
+
+
+@pytest.fixture(scope="module")
+def worker():
+    V, F = lqh.icosphere(6)                 # 81,920 faces: large enough for a proxy
+    assert len(F) > PREVIEW_FACES
+    w = SolverWorker(Mesh(V, F))
+    t0 = time.monotonic()
+    while not w.previews_ready:
+        assert time.monotonic() - t0 < 300, "the proxy was not built"
+        time.sleep(0.1)
+    yield w
+    w.stop()
+
+
+def request(handle, offset, radius):
+    return SolveRequest(edit=Edit(handles=(handle,), offset=tuple(offset)), params=Params(radius=radius))
+
+
+def test_a_slow_solve_is_previewed_then_replaced_by_the_exact_field(worker):
+    worker.submit(request(0, (0.0, 0.05, 0.02), 0.3))
+    first = worker.replies.get(timeout=300)
+    exact = worker.replies.get(timeout=300)
+    assert first.preview and first.ok and first.stats["status"] == "preview"
+    assert first.request.id == exact.request.id and not exact.preview
+    assert exact.stats["status"] == "solved" and exact.stats["support_size"] > 5000
+    np.testing.assert_allclose(first.U[0], [0.0, 0.05, 0.02], atol=1e-15)      # the handle moves exactly
+    err = np.linalg.norm(first.U - exact.U) / np.linalg.norm(exact.U)
+    assert err < 0.25, err
+    # the same handles and radius again (a drag), known to be slow: previewed again; a fast one is not
+    worker.submit(request(0, (0.0, 0.06, 0.02), 0.3))
+    assert worker.replies.get(timeout=300).preview and not worker.replies.get(timeout=300).preview
+    worker.submit(request(7, (0.0, 0.01, 0.0), 0.02))
+    r = worker.replies.get(timeout=300)
+    if r.preview:                           # the first solve of a new handle is previewed: its cost is unknown
+        r = worker.replies.get(timeout=300)
+    assert not r.preview and r.stats["status"] == "solved"
+    worker.submit(request(7, (0.0, 0.012, 0.0), 0.02))
+    assert not worker.replies.get(timeout=300).preview          # known to be fast: no preview
+
+
+def test_a_newer_edit_cancels_a_previewed_exact_solve(worker):
+    worker.submit(request(0, (0.0, 0.05, 0.03), 0.35))
+    assert worker.replies.get(timeout=300).preview
+    newer = worker.submit(request(7, (0.0, 0.01, 0.0), 0.02))
+    replies = []
+    t0 = time.monotonic()
+    while not replies or replies[-1].request.id != newer or replies[-1].preview:
+        replies.append(worker.replies.get(timeout=300))
+    assert time.monotonic() - t0 < 60
+    assert all(r.request.id == newer for r in replies), [r.request.id for r in replies]   # no stale exact reply
