@@ -285,9 +285,10 @@ def test_the_same_problem_again_returns_the_certified_optimum_without_a_solve():
         assert not calls and again.iterations == 0
         np.testing.assert_array_equal(again.u, first.u)
         assert again.status == "solved" and again.kkt_residual == first.kkt_residual
-        # a tighter tolerance, or any other change, is solved
-        field.solve([0, 9], [1.0, -0.3], 3e3, fixed=[300], tol=1e-9)
-        assert calls
+        # a tighter tolerance, or any other change, is solved (by the active-set method's factor, or, for
+        # this 2.2k-vertex region, by the large-region method, which does not go through it)
+        tighter = field.solve([0, 9], [1.0, -0.3], 3e3, fixed=[300], tol=1e-9)
+        assert tighter.iterations > 0 and tighter.kkt_residual <= 1e-9
     finally:
         local._Base.solve = real
     free = np.setdiff1d(np.arange(len(V)), [0, 9, 300])

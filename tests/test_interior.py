@@ -195,3 +195,20 @@ def test_converged_short_of_tol_is_reported_with_its_residual(forced, monkeypatc
     assert out.status == "inaccurate" and out.kkt is not None and out.kkt > 1e-17
     ref = field.solve([0], [1.0], lam)                      # the same support at the default tol
     np.testing.assert_array_equal(out.support, ref.support)
+
+
+def test_a_warm_solve_from_a_large_support_solves_cold():
+    """From a support of WARM_PATH_MAX_SUPPORT vertices or more, a lam change is solved cold (the
+    large-region method) instead of following the path from the last optimum, which measured several
+    times a cold solve there: the field is bit for bit a fresh cold solve's, and certified."""
+    from lqh.solvers import local
+    V, F = icosphere(6)
+    warm = LocalizedField(V, F)
+    lam = lam_for_radius(warm.E, 0, 1.0, 0.8)
+    first = warm.solve([0], [1.0], lam)
+    assert len(first.support) >= local.WARM_PATH_MAX_SUPPORT
+    again = warm.solve([0], [1.0], lam * 1.1)
+    cold = LocalizedField(V, F, E=warm.E).solve([0], [1.0], lam * 1.1)
+    assert again.status == cold.status == "solved"
+    np.testing.assert_array_equal(again.u, cold.u)
+    assert again.iterations == cold.iterations

@@ -82,6 +82,11 @@ from lqh.solvers.base import CholeskyFactor, Outcome, factor_spd
 from lqh.solvers.homotopy import ExactPath, PathAborted
 from lqh.solvers import interior
 
+# Warm solves from a support this large solve cold instead (the large-region method): there the warm
+# path measured 1.7x (7k support, lam +10%) to 4-93x (5k-23k) a cold solve, while at 2k-3k supports a
+# drag step's warm path is several times cheaper than a cold solve.
+WARM_PATH_MAX_SUPPORT = 4000
+
 # Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh.
 # Measured on the unit sphere (docs/method.md §2 data: lam 4.7e4, p 0.3 gives a
 # 0.185 geodesic radius biharmonic; lam 300 gives 0.038 harmonic).
@@ -415,6 +420,11 @@ class LocalBackend:
                 # a handle changed sign, or a large jump: the path would be long, and the
                 # scaling-law guess is the better start
                 warm = None
+        if warm is not None and len(warm[0]) >= WARM_PATH_MAX_SUPPORT:
+            # a large region: following the path from the last optimum costs several cold solves
+            # (its rim's sign bands change at every step), so solve cold. (A window around the last
+            # support measured 1.1-1.7x slower than the scaling law's: it is larger than the guess.)
+            warm = None
         if warm is None:
             self._ep = None
             self._reset_probe()
