@@ -104,7 +104,8 @@ def test_lambda_slider_support_is_monotone_and_undo_is_exact(tmp_path, sphere):
     for lam in (1e3, 3e3, 1e4, 3e4, 1e5):
         acts += [{"set": {"lam": lam}}, {"wait": "solve"}]
     acts += [{"drag": {"vertex": v, "by": [-50, 10], "steps": 4}}, {"wait": "solve"}, {"set": {"lam": 1e3}},
-             {"wait": "solve"}, {"undo": True}, {"wait": "solve"}, {"export": str(b)}]
+             {"wait": "solve"}, {"undo": True}, {"wait": "solve"}, {"report": True}, {"undo": True},
+             {"wait": "solve"}, {"report": True}, {"export": str(b)}]
     code, ev, err = run_app(tmp_path, acts, mesh=path)
     assert code == 0, err
     canon = [e for e in ev if e["event"] == "solve" and e["canonical"]]
@@ -115,13 +116,15 @@ def test_lambda_slider_support_is_monotone_and_undo_is_exact(tmp_path, sphere):
     assert len(sizes) == 5
     vals = [sizes[k] for k in sorted(sizes)]
     assert vals == sorted(vals, reverse=True) and vals[0] > vals[-1]
-    # undo of the second drag brings back the first drag's offset; at lam 1e3 that is the same as state a
-    # only if lam is the same, so compare with a fresh export at lam=1e3 instead:
+    # the first undo brings back lam 1e5 (the second drag stays), the second the first drag's offset
+    undone = [e for e in ev if e["event"] == "report"]
+    assert undone[0]["params"]["lam"] == 1e5 and not undone[0]["params"]["use_radius"]
+    assert undone[0]["offset"] != undone[1]["offset"] and undone[1]["params"] == undone[0]["params"]
     ma, mb = lqh.read_mesh(a), lqh.read_mesh(b)
     ref = lqh.Deformer(V, F).set_handles([[v]])
     off = ma.V[v] - V[v]
     np.testing.assert_array_equal(mb.V[v], ma.V[v])                       # the handle is back, exactly
-    np.testing.assert_allclose(mb.V, ref.deform(offsets=[off], lam=1e3).V, atol=1e-9)
+    np.testing.assert_allclose(mb.V, ref.deform(offsets=[off], lam=1e5).V, atol=1e-9)
 
 
 def test_session_save_then_load_is_bit_for_bit(tmp_path, sphere):
@@ -341,3 +344,95 @@ def test_merge_runs_when_the_app_is_started_as_a_module(tmp_path):
     reports = [e for e in (json.loads(line) for line in p.stdout.splitlines() if line.startswith("{"))
                if e.get("event") == "report"]
     assert reports and set(reports[0]["merge"]) == {"harmonic", "localized"}, p.stdout[-2000:]
+
+
+IN_PROCESS = """
+import json, sys, numpy as np, polyscope as ps, lqh
+from lqh.app.viewer import App, configure
+from lqh.core.demo import demo_mesh_path
+ps.set_use_prefs_file(False); ps.set_allow_headless_backends(True); ps.init("openGL3_egl")
+configure(ps, (1024, 700)); ps.set_frame_tick_limit_fps_mode("ignore_limits")
+mesh = sys.argv[1] if len(sys.argv) > 1 and sys.argv[1] else str(demo_mesh_path("blob.obj"))
+app = App(lqh.read_mesh(mesh))
+ps.set_user_callback(app.callback); ps.set_open_imgui_window_for_user_callback(True)
+app.tick(2)
+def act(a):
+    app.run_action(a)
+"""
+
+
+def run_in_app(tmp_path, body, mesh=""):
+    """Run ``body`` in a process with an App on ``mesh`` (default: the built-in blob), driven through
+    ``act(action)`` (App.run_action, the scripted input path); returns its JSON lines."""
+    p = subprocess.run([sys.executable, "-c", IN_PROCESS + body + "\napp.worker.stop()\n", str(mesh)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT, env=app_env(tmp_path))
+    assert p.returncode == 0, p.stderr[-3000:]
+    return [json.loads(line) for line in p.stdout.splitlines() if line.startswith("{")]
+
+
+def _greyish(rgb):
+    """Unsaturated and not dark: the "not moved" grey (and the pale specks blended towards it)."""
+    rgb = np.asarray(rgb, dtype=float)
+    mx, mn = rgb.max(axis=-1), rgb.min(axis=-1)
+    return (mx > 60) & ((mx - mn) < 0.45 * mx)
+
+
+@pytest.mark.parametrize("radius", [0.25, 0.4])
+def test_no_vertex_inside_the_support_is_drawn_as_not_moved(tmp_path, radius):
+    """Issue 21 item 2: exact zeros of the field inside the region (where it changes sign) are coloured
+    by displacement, not in the "not moved" grey, in the colours given to the viewer and on screen."""
+    shot = tmp_path / "shot.png"
+    body = f"""
+from lqh.viz.figures import ZERO_GREY
+act({{"set": {{"radius": {radius}}}}}); act({{"select": [6965]}})
+act({{"drag": {{"vertex": 6965, "by": [60, -50], "steps": 10}}}}); act({{"wait": "solve"}})
+act({{"screenshot": {str(shot)!r}}})
+V0 = app.session.mesh.V
+grey = np.all(np.abs(app.colors_shown - ZERO_GREY) < 1e-9, axis=1)
+eye = np.asarray(ps.get_view_camera_parameters().get_position(), dtype=float)
+Vs, F = app.V_shown, app.session.mesh.F
+fn = np.cross(Vs[F[:, 1]] - Vs[F[:, 0]], Vs[F[:, 2]] - Vs[F[:, 0]])
+vn = np.zeros_like(Vs)
+for k in range(3):
+    np.add.at(vn, F[:, k], fn)
+vn /= np.linalg.norm(vn, axis=1, keepdims=True)
+to_eye = eye - Vs
+facing = (vn * to_eye).sum(axis=1) > 0.5 * np.linalg.norm(to_eye, axis=1)    # seen nearly head-on
+visible = [[int(v), app.project(Vs[v])] for v in np.flatnonzero(facing & np.all(app.U_shown == 0, axis=1))]
+print(json.dumps({{"U": app.U_shown.tolist(), "grey": grey.tolist(), "visible": visible}}))
+"""
+    out = run_in_app(tmp_path, body)[-1]
+    from lqh.core.demo import demo_mesh_path
+    mesh = lqh.read_mesh(demo_mesh_path("blob.obj"))
+    F, n = mesh.F, mesh.n_vertices
+    moved = np.any(np.asarray(out["U"]) != 0, axis=1)
+    grey = np.asarray(out["grey"])
+    assert 100 < moved.sum() < n // 2
+    # independent of the app's rule: a vertex that moved, or a still one whose neighbours all moved, or a
+    # still one in a small still patch (under 1% of the mesh), is inside the support
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    A = ((A + A.T) > 0).astype(float)
+    n_moved_nb = A @ moved.astype(float)
+    surrounded = ~moved & (n_moved_nb == A.sum(axis=1).A1)
+    still = ~moved
+    S = sp.diags(still.astype(float)) @ A @ sp.diags(still.astype(float))
+    _, lab = connected_components(S, directed=False)
+    sizes = np.bincount(lab, weights=still.astype(float))
+    small = still & (sizes[lab] < 0.01 * n)
+    inside = moved | surrounded | small
+    assert surrounded.sum() + small.sum() > 0            # the case of the issue: exact zeros inside
+    assert not (grey & inside).any(), np.flatnonzero(grey & inside)[:20]
+    far = np.argmax(np.linalg.norm(mesh.V - mesh.V[6965], axis=1))
+    assert grey[far] and grey.sum() > n // 2               # the far side is drawn as not moved
+    # on screen: around every still vertex inside the support that faces the camera, no grey pixel
+    img = read_png(shot)[..., :3]
+    specks = []
+    for v, (x, y) in out["visible"]:
+        if inside[v] and 1 <= x < img.shape[1] - 1 and 1 <= y < img.shape[0] - 1:
+            block = img[int(y) - 1:int(y) + 2, int(x) - 1:int(x) + 2]
+            if _greyish(block).any():
+                specks.append(v)
+    assert sum(inside[v] for v, _ in out["visible"]) > 0 and not specks, specks

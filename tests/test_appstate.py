@@ -134,6 +134,79 @@ def test_islands_are_the_still_vertices_inside_the_region():
     assert len(region_parts(F, np.hypot(V[:, 0] - 0.5, V[:, 1] - 0.5) < 0.3)[1]) == 0
 
 
+def test_exact_zeros_inside_the_region_and_at_its_rim_are_inside_the_support():
+    """Issue 21 item 2: single still vertices, and a run of them joined to the still part along the rim,
+    are inside; the still part proper is outside, up to the moved rim; colours follow."""
+    from lqh.app.state import displacement_colors, support_inside
+    from lqh.viz.figures import ZERO_GREY
+    V, F = lqh.grid(41, 41)
+    r = np.hypot(V[:, 0] - 0.5, V[:, 1] - 0.5)
+    moved = r < 0.3
+    centre = 20 * 41 + 20
+    moved[centre] = False                              # a single exact zero inside
+    ring = np.flatnonzero((np.abs(V[:, 1] - 0.5) < 1e-9) & (V[:, 0] > 0.5) & moved)
+    moved[ring] = False                                # a one-vertex-wide run from the centre out to the rim
+    inside = support_inside(F, moved)
+    # the run is inside but for its last vertex, which touches the still part: there "outside" ends
+    assert inside[moved].all() and inside[centre] and inside[ring[:-1]].all() and not inside[ring[-1]]
+    assert not inside[r > 0.3 + 2.5 / 40].any()        # beyond one ring of the rim: outside
+    assert inside.sum() < moved.sum() + 4 * 41         # outside comes up to the rim (at most its one ring)
+    mag = np.where(moved, 1.0 - r, 0.0)
+    c = displacement_colors(mag, inside)
+    grey = np.all(c == ZERO_GREY, axis=1)
+    np.testing.assert_array_equal(grey, ~inside)
+    assert not support_inside(F, np.zeros(len(V), bool)).any() and support_inside(F, np.ones(len(V), bool)).all()
+
+
+def test_every_change_is_one_undo_step_and_undo_restores_the_session_exactly(session):
+    """Issue 21 item 4: lam, radius, mode, energy, discretization, solver, brush, handles, fixed vertices,
+    drags and gizmo moves are undone one at a time, in order; the session JSON comes back equal."""
+    s = session
+    states = [json.dumps(s.to_json(), sort_keys=True)]
+
+    def step(fn):
+        fn()
+        states.append(json.dumps(s.to_json(), sort_keys=True))
+
+    step(lambda: s.set_handles([5]))
+    step(lambda: s.set_params(radius=0.4))
+    step(lambda: s.set_params(lam=1234.5))
+    step(lambda: s.set_params(mode="paper"))
+    step(lambda: s.set_params(energy="harmonic"))
+    step(lambda: s.set_params(discretization="paper"))
+    step(lambda: s.set_params(solver="osqp"))
+    step(lambda: s.set_params(brush=0.05))
+    step(lambda: s.toggle_fixed(100))
+
+    def drag():
+        s.begin_drag()
+        for t in (0.1, 0.2):
+            s.set_transform([0, 0, t], record=False)
+        s.end_drag()
+    step(drag)
+
+    def gizmo():
+        s.begin_drag()
+        s.set_transform([0, 0.1, 0.2], np.eye(3).ravel(), record=False)
+        s.end_drag()
+    step(gizmo)
+    assert len(set(states)) == len(states)
+    with pytest.raises(InputError, match="radius must be"):
+        s.set_params(radius=0.0)                       # refused: no step, nothing changed
+    assert json.dumps(s.to_json(), sort_keys=True) == states[-1]
+    for k in range(len(states) - 1, 0, -1):
+        assert s.undo()
+        assert json.dumps(s.to_json(), sort_keys=True) == states[k - 1], k
+    assert not s.undo()
+    for k in range(1, len(states)):
+        assert s.redo()
+        assert json.dumps(s.to_json(), sort_keys=True) == states[k], k
+    s.undo()
+    s.set_params(radius=0.3)                           # a new change drops the redo steps
+    assert not s.redo()
+    assert s.params.use_radius and s.set_params(lam=10.0).use_radius is False
+
+
 def test_png_round_trip(tmp_path):
     rng = np.random.default_rng(0)
     img = rng.integers(0, 256, size=(17, 23, 3), dtype=np.uint8)

@@ -106,11 +106,41 @@ class Session:
         return float(np.linalg.norm(V.max(axis=0) - V.min(axis=0))) if len(V) else 1.0
 
     # -- edits (each is one undo step) ----------------------------------
+    # An undo step is the pair (edit, parameters): handles, fixed vertices, the handle transform
+    # and every parameter the user sets in the panel are undone together, in the order they
+    # were made. The lam that radius control finds is written into ``params`` by the viewer
+    # (it is what the slider shows); it belongs to the step whose radius found it.
+    def _state(self):
+        return self.edit, replace(self.params)
+
+    def _record(self, before):
+        """Make ``before`` (a :meth:`_state`) one undo step, unless nothing changed since."""
+        if before != self._state():
+            self._undo.append(before)
+            self._redo.clear()
+
     def _push(self, new):
         if new != self.edit:
-            self._undo.append(self.edit)
+            self._undo.append(self._state())
             self._redo.clear()
             self.edit = new
+        return new
+
+    def set_params(self, **kw):
+        """Change parameters (one undo step); bad values raise InputError and change nothing."""
+        for k in kw:
+            if k not in Params.__dataclass_fields__:
+                raise InputError(f"unknown parameter {k!r}; known: {', '.join(Params.__dataclass_fields__)}")
+        new = replace(self.params, **kw)
+        if "lam" in kw and "use_radius" not in kw:
+            new.use_radius = False             # a lam typed or slid takes over from radius control
+        if "radius" in kw and "use_radius" not in kw:
+            new.use_radius = True
+        new.check()
+        if new != self.params:
+            self._undo.append(self._state())
+            self._redo.clear()
+            self.params = new
         return new
 
     def toggle_handle(self, v):
@@ -152,14 +182,13 @@ class Session:
 
     def begin_drag(self):
         """Remember the state before a drag; :meth:`end_drag` makes the drag one undo step."""
-        self._drag_start = self.edit
+        self._drag_start = self._state()
 
     def end_drag(self):
         start = getattr(self, "_drag_start", None)
         self._drag_start = None
-        if start is not None and start != self.edit:
-            self._undo.append(start)
-            self._redo.clear()
+        if start is not None:
+            self._record(start)
 
     def reset(self):
         return self._push(Edit())
@@ -167,15 +196,15 @@ class Session:
     def undo(self):
         if not self._undo:
             return False
-        self._redo.append(self.edit)
-        self.edit = self._undo.pop()
+        self._redo.append(self._state())
+        self.edit, self.params = self._undo.pop()
         return True
 
     def redo(self):
         if not self._redo:
             return False
-        self._undo.append(self.edit)
-        self.edit = self._redo.pop()
+        self._undo.append(self._state())
+        self.edit, self.params = self._redo.pop()
         return True
 
     @property
@@ -259,8 +288,9 @@ class Session:
                    rotation=None if data.get("rotation") is None else tuple(float(x) for x in data["rotation"]))
         if len(new.offset) != 3 or not all(math.isfinite(x) for x in new.offset):
             raise InputError(f"{path}: offset must be 3 finite numbers")
-        self.params = params
-        self._push(new)
+        before = self._state()
+        self.params, self.edit = params, new
+        self._record(before)
 
     # -- what to solve --------------------------------------------------
     def request(self, canonical=False):
@@ -285,7 +315,7 @@ class SolveReply:
     ok: bool = False
     magnitude: np.ndarray = None    # |U_i|, for the colormap
     boundary: tuple = None          # (nodes (k,3), edges (e,2)) of the support's outer boundary
-    islands: np.ndarray = None      # still vertices inside the region (exact zeros where the field changes sign)
+    inside: np.ndarray = None       # vertices inside the support (support_inside), sorted ids
 
 
 def support_boundary(F, moved, V, min_share=0.02):
@@ -321,15 +351,75 @@ def region_parts(F, moved, min_share=0.02):
     big = (sizes >= min_share * still.sum()) | (sizes == sizes.max())
     outside = still & big[lab]
     islands = np.flatnonzero(still & ~outside)
+    return rim_edges(F, moved, outside), islands
+
+
+def rim_edges(F, moved, outside):
+    """The rim of the moved region against ``outside`` (bool per vertex) as (node vertex indices,
+    edges into them): edges between moved vertices on triangles that touch ``outside``; or None."""
     touch = outside[F].any(axis=1) & moved[F].any(axis=1)
     mixed = F[touch]
     edges = np.concatenate([mixed[:, [0, 1]], mixed[:, [1, 2]], mixed[:, [2, 0]]])
     edges = edges[moved[edges[:, 0]] & moved[edges[:, 1]]]
     if not len(edges):
-        return None, islands
+        return None
     edges = np.unique(np.sort(edges, axis=1), axis=0)
     nodes, inv = np.unique(edges, return_inverse=True)
-    return (nodes, inv.reshape(-1, 2)), islands
+    return nodes, inv.reshape(-1, 2)
+
+
+def support_inside(F, moved, min_share=0.02):
+    """Which vertices are inside the support (bool per vertex): everything but the "did not move" area.
+
+    The solution has exact zeros where the field changes sign: single
+    vertices, broken rings and thin runs just inside the rim, some of them
+    touching the still part of the mesh. They are inside. "Outside" is the
+    still part with its thin features opened away: the still vertices with no
+    moved neighbour, in connected parts holding at least ``min_share`` of
+    them (or the largest part), and the still vertices next to those. So the
+    outside reaches up to the moved rim, and no patch of exact zeros that is
+    enclosed, or one vertex wide, is drawn as "not moved".
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+    moved = np.asarray(moved, dtype=bool)
+    n = len(moved)
+    if not moved.any():
+        return np.zeros(n, dtype=bool)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    e = np.concatenate([e, e[:, ::-1]])                 # both directions (a boundary edge is in one face)
+    star = moved.copy()
+    star[e[moved[e[:, 0]], 1]] = True
+    far = ~star
+    if not far.any():
+        return np.ones(n, dtype=bool)
+    ef = e[far[e[:, 0]] & far[e[:, 1]]]
+    A = sp.coo_matrix((np.ones(len(ef)), (ef[:, 0], ef[:, 1])), shape=(n, n))
+    _, lab = connected_components(A, directed=False)
+    sizes = np.bincount(lab[far], minlength=lab.max() + 1)
+    big = (sizes >= min_share * far.sum()) | (sizes == sizes.max())
+    outside = far & big[lab]
+    grow = ~moved & ~outside
+    outside[e[outside[e[:, 0]] & grow[e[:, 1]], 1]] = True
+    return ~outside
+
+
+def displacement_colors(magnitude, inside):
+    """Per-vertex colours of the app's displacement view, (n, 3) floats in [0, 1].
+
+    Outside the support: the figures' "not moved" grey (:data:`lqh.viz.figures.ZERO_GREY`).
+    Inside: jet over (0, max |u|], from its darkest blue at 0; no vertex inside gets the grey,
+    and as vertex colours (not one colour scale with a grey band at its foot) a triangle inside
+    never blends towards it.
+    """
+    from lqh.viz.figures import ZERO_GREY, jet
+    mag = np.asarray(magnitude, dtype=float)
+    inside = np.asarray(inside, dtype=bool)
+    top = float(mag.max()) if mag.size and mag.max() > 0 else 1.0
+    c = np.empty((len(mag), 3))
+    c[~inside] = ZERO_GREY
+    c[inside] = jet(mag[inside] / top)
+    return c
 
 
 # ---------------------------------------------------------------------------
@@ -451,7 +541,7 @@ class SolverWorker:
         self.fault = None            # tests inject a callable(request) raising here
         self.cancel_after = float("inf")   # seconds a superseded drag solve may keep running
         self.setting_up = True             # the worker builds the default energy first
-        self._boundary = None              # (support, boundary_indices, islands) of the last reply
+        self._boundary = None              # (support, boundary_indices, inside ids) of the last reply
         self._current = (None, 0.0)
         self._thread = threading.Thread(target=self._run, name="lqh-solver", daemon=True)
         self._thread.start()
@@ -558,6 +648,13 @@ class SolverWorker:
                               stats={"status": "no handles", "solver": "-", "support_size": 0, "iterations": 0,
                                      "kkt_residual": 0.0, "solve_seconds": 0.0, "lam": None, "radius": 0.0,
                                      "mode": p.mode})
+        if p.mode == "global" and not e.fixed:
+            # the global baseline with nothing held still only translates the whole mesh: keep it still
+            V = self.mesh.V.copy()
+            return SolveReply(req, V=V, U=np.zeros_like(V), ok=True, magnitude=np.zeros(len(V)),
+                              stats={"status": "needs fixed vertices", "solver": "-", "support_size": 0,
+                                     "iterations": 0, "kkt_residual": 0.0, "solve_seconds": 0.0, "lam": None,
+                                     "radius": 0.0, "mode": p.mode})
         d = self._deformer(p)
         d.set_handles([list(e.handles)], fixed=list(e.fixed) if e.fixed else None)
         rot = None if e.rotation is None else np.asarray(e.rotation).reshape(3, 3)
@@ -578,10 +675,11 @@ class SolverWorker:
             # mode, small steps) reuses it instead of a connected-components pass over the mesh
             moved = np.zeros(len(res.U), dtype=bool)
             moved[sup] = True
-            self._boundary = (sup.copy(), *region_parts(self.mesh.F, moved))
-        b, islands = self._boundary[1], self._boundary[2]
+            inside = support_inside(self.mesh.F, moved)
+            self._boundary = (sup.copy(), rim_edges(self.mesh.F, moved, ~inside), np.flatnonzero(inside))
+        b, inside = self._boundary[1], self._boundary[2]
         return SolveReply(req, V=res.V, U=res.U, stats=stats, ok=res.ok, magnitude=mag,
-                          boundary=None if b is None else (res.V[b[0]], b[1]), islands=islands)
+                          boundary=None if b is None else (res.V[b[0]], b[1]), inside=inside)
 
 
 # ---------------------------------------------------------------------------

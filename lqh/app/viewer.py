@@ -30,12 +30,14 @@ import json
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from lqh.app.state import (DEFAULT_MESH, DISCRETIZATIONS, ENERGIES, MODES, SOLVERS, Params, Session, SolverProcess,
-                       SolverWorker, merge_both, run_in_process, write_png)
+                           SolverWorker, displacement_colors, merge_both, run_in_process, support_inside,
+                           write_png)
 from lqh.app.schema import check_script_values
 from lqh.core.demo import demo_mesh_path
 from lqh.errors import InputError, LqhError
@@ -125,7 +127,6 @@ class App:
         self.merge_field = "localized"
         self.merge_view = False
         self._merge_job = None
-        self._load_cmap()
         self.autosave = None                # Autosave, set by main()
         self.use_gizmo = False
         self._gizmo = None
@@ -134,24 +135,13 @@ class App:
         self._set_mesh(mesh)
 
     # -- mesh and structures ------------------------------------------
-    def _load_cmap(self):
-        """Blue-to-red over (0, max], light grey where the displacement is exactly zero (lqh.viz.figures)."""
-        import tempfile
-        from lqh.viz.figures import CMAP, cmap_image
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / f"{CMAP}.png"
-            write_png(path, cmap_image())
-            self.ps.load_color_map(CMAP, str(path))
-
-    def _scalar(self, structure, name, mag, islands=None):
-        """The colormap of ``mag``; ``islands`` (still vertices inside the region) take its lowest
-        colour rather than the grey of "did not move", which there reads as white specks."""
-        from lqh.viz.figures import CMAP, CMAP_RANGE, field_values
-        top = float(mag.max()) if mag.size and mag.max() > 0 else 1.0
-        values = field_values(mag, top)
-        if islands is not None and len(islands):
-            values[islands] = 0.0
-        structure.add_scalar_quantity(name, values, enabled=True, cmap=CMAP, vminmax=CMAP_RANGE)
+    def _colors(self, structure, name, mag, inside):
+        """Colour ``structure`` by ``mag``: grey outside the support, jet inside (see displacement_colors)."""
+        mask = np.zeros(len(mag), dtype=bool)
+        if inside is not None:
+            mask[inside] = True
+        self.colors_shown = displacement_colors(mag, mask)
+        structure.add_color_quantity(name, self.colors_shown, enabled=True)
 
     def _set_mesh(self, mesh, params=None):
         old = getattr(self, "worker", None)
@@ -163,7 +153,8 @@ class App:
         self.U_shown = np.zeros_like(mesh.V)
         self.mag_shown = np.zeros(len(mesh.V))
         self.boundary_shown = None
-        self.islands_shown = None
+        self.inside_shown = None
+        self.colors_shown = None
         self._has_cmap = False
         self._drawn = None                  # (handles, fixed, shown result) the point sets show
         self.stats = None
@@ -187,7 +178,7 @@ class App:
         ps, m, U = self.ps, self.ps_mesh, self.U_shown
         mag = self.mag_shown
         if self.show_cmap:
-            self._scalar(m, "displacement", mag, self.islands_shown)
+            self._colors(m, "displacement", mag, self.inside_shown)
         elif self._has_cmap:
             m.remove_quantity("displacement")
         self._has_cmap = self.show_cmap
@@ -257,13 +248,13 @@ class App:
         self.V_shown, self.U_shown, self.stats = newest.V, newest.U, newest.stats
         if self.merge_view:                              # shown when the deformation view comes back
             self.mag_shown, self.boundary_shown = newest.magnitude, newest.boundary
-            self.islands_shown = newest.islands
+            self.inside_shown = newest.inside
             return
         p = self.session.params
         if p.use_radius and newest.stats.get("lam") and newest.request.params.use_radius:
             p.lam = float(newest.stats["lam"])           # the lambda slider shows what radius control chose
         self.mag_shown, self.boundary_shown = newest.magnitude, newest.boundary
-        self.islands_shown = newest.islands
+        self.inside_shown = newest.inside
         self.ps_mesh.update_vertex_positions(self.V_shown)
         self._update_quantities()
         self._update_points()
@@ -276,22 +267,10 @@ class App:
 
     # -- the user's actions (panel and scripts share these) -------------
     def set_param(self, **kw):
-        p = self.session.params
-        for k, v in kw.items():
-            if k not in Params.__dataclass_fields__:
-                raise InputError(f"unknown parameter {k!r}; known: {', '.join(Params.__dataclass_fields__)}")
-            if k == "lam":
-                p.use_radius = False
-            if k == "radius":
-                p.use_radius = True
-            setattr(p, k, v)
-        try:
-            p.check()
-        except InputError:
-            for k in kw:
-                setattr(p, k, getattr(Params(), k))
-            raise
-        if set(kw) - {"brush"}:
+        """Change parameters as one undo step (a bad value raises InputError and changes nothing);
+        anything but the brush starts one solve."""
+        before = replace(self.session.params)
+        if self.session.set_params(**kw) != before and set(kw) - {"brush"}:
             self.submit(canonical=True)
 
     def load_mesh(self, path, wait=False):
@@ -488,7 +467,7 @@ class App:
             return
         m, rep, mag = self.merge_results[self.merge_field]
         sm = ps.register_surface_mesh("merged", m.V, m.F, smooth_shade=True, color=(0.78, 0.8, 0.86))
-        self._scalar(sm, "correction |u|", mag)
+        self._colors(sm, "correction |u|", mag, np.flatnonzero(support_inside(m.F, mag > 0)))
         ps.reset_camera_to_home_view()
 
     # -- the transformation gizmo ---------------------------------------
@@ -896,6 +875,14 @@ def _parser():
     return p
 
 
+def configure(ps, size=None):
+    """The view settings of the app's window (after ``ps.init``): size, panel width, no ground, y up."""
+    ps.set_window_size(*(size or (1280, 800)))
+    ps.set_right_gui_pane_width(_PANEL_W)
+    ps.set_ground_plane_mode("none")
+    ps.set_up_dir("y_up")
+
+
 def _has_display():
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("win32", "darwin")
 
@@ -948,10 +935,7 @@ def _main(args):
     except Exception as exc:
         raise InputError(f"could not open an OpenGL window ({str(exc).splitlines()[0][:120]}); "
                          "try --headless") from None
-    ps.set_window_size(*(args.size or (1280, 800)))
-    ps.set_right_gui_pane_width(_PANEL_W)
-    ps.set_ground_plane_mode("none")
-    ps.set_up_dir("y_up")
+    configure(ps, args.size)
     out = (lambda d: print(json.dumps(d), flush=True)) if args.headless else None
     app = App(mesh, headless=args.headless, out=out)
     from lqh.app.state import Autosave
