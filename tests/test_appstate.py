@@ -458,3 +458,31 @@ def test_the_solver_process_leaves_no_mesh_file(session, tmp_path, monkeypatch):
     assert p.returncode == 0 and not p.stderr, p.stderr[-2000:]
     time.sleep(1.0)                                              # (a child that outlived it, if any)
     assert not list(tmp_path.glob("lqh-mesh-*"))
+
+
+@pytest.mark.parametrize("answer", ["restore", "discard", "none"])
+def test_no_autosave_file_is_left_behind_after_a_crash_and_a_restart(session, tmp_path, answer):
+    """Issue 21 item 10: after a crash, a restart autosaves to autosave.new.json while it offers the old
+    session; restored, discarded or left unanswered, a clean exit leaves autosave.json alone (this
+    run's session) and no autosave.new.json."""
+    from lqh.app.state import Autosave
+    folder = tmp_path / "state"
+    crashed = Autosave.start(folder, interval=0.0)
+    session.set_handles([1])
+    crashed.maybe_save(session, force=True)           # then killed: the marker stays
+    crashed_json = (folder / "autosave.json").read_text()
+    (folder / "running.pid").write_text("999999999")    # (a process that is gone)
+    run = Autosave.start(folder, interval=0.0)
+    assert run.offer == str(folder / "autosave.json")
+    session.set_handles([2])
+    assert run.maybe_save(session, force=True) and (folder / "autosave.new.json").exists()
+    assert (folder / "autosave.json").read_text() == crashed_json        # kept while offered
+    if answer == "restore":
+        run.taken()
+    elif answer == "discard":
+        run.discard()
+    session.set_handles([3])
+    run.close(session)
+    assert sorted(p.name for p in folder.iterdir()) == ["autosave.json"]
+    assert json.loads((folder / "autosave.json").read_text())["handles"] == [3]
+    assert Autosave.start(folder).offer is None

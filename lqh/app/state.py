@@ -433,6 +433,28 @@ def state_dir():
     return Path(base) / "lqh"
 
 
+def output_dir(mesh_path=None):
+    """Where the app's export, session and screenshot go by default: ``$LQH_OUTPUT_DIR``; else the
+    mesh's own folder when it can be written and is not the demo meshes' cache; else ``~/lqh``."""
+    if os.environ.get("LQH_OUTPUT_DIR"):
+        return Path(os.environ["LQH_OUTPUT_DIR"]).expanduser().absolute()
+    if mesh_path is not None:
+        from lqh.core.demo import cache_dir
+        folder = Path(mesh_path).expanduser().absolute().parent
+        cache = Path(cache_dir()).expanduser().absolute()
+        if os.access(folder, os.W_OK) and cache not in (folder, *folder.parents):
+            return folder
+    return Path.home() / "lqh"
+
+
+def default_paths(mesh_path=None):
+    """The panel's default file names: the mesh's name in :func:`output_dir` (``blob-deformed.obj``)."""
+    stem = Path(mesh_path).stem if mesh_path else "mesh"
+    folder = output_dir(mesh_path)
+    return {"export": str(folder / f"{stem}-deformed.obj"), "session": str(folder / f"{stem}-session.json"),
+            "screenshot": str(folder / f"{stem}.png")}
+
+
 def _alive(pid):
     try:
         os.kill(pid, 0)
@@ -502,14 +524,32 @@ class Autosave:
         self._last, self._t = state, now
         return True
 
+    def discard(self):
+        """Decline the offer: the crashed run's session is given up, this run's autosave takes its place."""
+        self._settle()
+        self.offer = None
+
+    def taken(self):
+        """The offer was restored: autosave to ``autosave.json`` from now on (see :meth:`discard`)."""
+        self.discard()
+
+    def _settle(self):
+        """While an offer stands this run autosaves to ``autosave.new.json``; once the offer is restored,
+        discarded or left standing at exit, that file becomes ``autosave.json`` (none is left behind)."""
+        new = self.folder / "autosave.new.json"
+        try:
+            if new.exists():
+                os.replace(new, self.folder / "autosave.json")
+        except OSError:
+            pass
+
     def close(self, session):
         """Clean exit: save once more and remove the marker (no restore offer next time)."""
         if not self.enabled:
             return
         self.maybe_save(session, force=True)
+        self._settle()
         try:
-            if self.offer is not None and (self.folder / "autosave.new.json").exists():
-                os.replace(self.folder / "autosave.new.json", self.folder / "autosave.json")
             (self.folder / "running.pid").unlink()
         except OSError:
             pass
@@ -541,6 +581,7 @@ class SolverWorker:
         self.fault = None            # tests inject a callable(request) raising here
         self.cancel_after = float("inf")   # seconds a superseded drag solve may keep running
         self.setting_up = True             # the worker builds the default energy first
+        self.stage = None                  # (what the set-up is doing, since when)
         self._boundary = None              # (support, boundary_indices, inside ids) of the last reply
         self._current = (None, 0.0)
         self._thread = threading.Thread(target=self._run, name="lqh-solver", daemon=True)
@@ -571,8 +612,10 @@ class SolverWorker:
     def _run(self):
         # set up the default energy at once, so the first click does not wait for it
         self.setting_up = True
+        d = Params()
+        self._stage(f"building the {d.energy} operators for {len(self.mesh.V):,} vertices")
         try:
-            self._deformer(Params())
+            self._deformer(d)
         except Exception:                      # a bad mesh shows its error at the first solve instead
             pass
         kernels.compile_in_background()        # numpy kernels serve until the compiled ones are ready
@@ -601,6 +644,11 @@ class SolverWorker:
             with self._lock:
                 self._busy = False
             self._emit("done", req.id)
+
+    def _stage(self, what):
+        """Say what the set-up is doing (``stage``: (words, monotonic start)); the panel shows it."""
+        self.stage = (what, time.monotonic())
+        self._emit("stage", what)
 
     def _emit(self, *event):
         if self.events is not None:
@@ -996,6 +1044,7 @@ class SolverProcess:
         import pickle
         import tempfile
         self._setting_up = True
+        self.stage = ("starting the solver process", time.monotonic())
         fd, path = tempfile.mkstemp(prefix="lqh-mesh-", suffix=".pickle")
         with os.fdopen(fd, "wb") as fh:
             pickle.dump(self.mesh, fh, protocol=pickle.HIGHEST_PROTOCOL)
@@ -1040,6 +1089,8 @@ class SolverProcess:
             self.replies.put(reply)
         elif kind == "ready":
             self._setting_up = False
+        elif kind == "stage":
+            self.stage = (msg[1], time.monotonic())
         elif kind == "start":
             self._current = (msg[1], msg[2])
         elif kind == "done":

@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from lqh.app.state import (DEFAULT_MESH, DISCRETIZATIONS, ENERGIES, MODES, SOLVERS, Params, Session, SolverProcess,
-                           SolverWorker, displacement_colors, merge_both, run_in_process, support_inside,
-                           write_png)
+                           SolverWorker, default_paths, displacement_colors, merge_both, output_dir, run_in_process,
+                           support_inside, write_png)
 from lqh.app.schema import check_script_values
 from lqh.core.demo import demo_mesh_path
 from lqh.errors import InputError, LqhError
@@ -66,14 +66,23 @@ ACTIONS = {
     "restore": "true: restore the autosaved session of a run that crashed",
     "pause": "seconds: keep drawing frames (and autosaving) for this long",
     "report": "true: print the state as JSON (camera, handles, fixed, offset, last solve)",
+    "type": '{"widget": "radius"|"lambda"|"brush", "text": "0.4", "end": "enter"|"escape"|"away"}: Ctrl+click '
+            'the panel slider, select all, type the text, then press Enter (default) or Escape, or click '
+            'elsewhere in the panel (synthetic keys and mouse)',
 }
+_TYPED_WIDGETS = ("lambda", "radius", "brush")
 
 #: Time each frame hands the GIL to a busy solver thread (only where the solver could not get
 #: a process of its own: see :func:`_solver_worker`).
 YIELD_SECONDS = 0.01
 
 _LAM_RANGE = {"consistent": (1.0, 1e9), "paper": (1e-4, 1e4)}
+#: The lambda slider reaches this factor beyond every lam radius control has used on this mesh
+#: with the energy and discretization shown (the harmonic energy's lam at a radius of 0.23 is ~2).
+_LAM_REACH = 100.0
 _PANEL_W = 360
+_WINDOW = (1280, 800)
+_LEFT_PANEL_W = 320                 # polyscope's own panels on the left (300 px wide, 10 px from the edge)
 
 
 def _solver_worker(mesh):
@@ -112,12 +121,16 @@ class App:
         self.headless = headless
         self.out = out                      # callable(dict) for per-solve JSON lines
         self.show_cmap, self.show_boundary, self.show_vectors = True, True, False
-        self.paths = {"load": "", "export": "deformed.obj", "session": "session.json", "screenshot": "screenshot.png"}
+        self.paths = {"load": ""}           # the panel's file fields (the rest follow the mesh: _set_mesh)
+        self._submitted = {}                # request id -> when it was submitted (perf_counter)
         self.notice = ""                    # one-line message (errors from file actions, etc.)
         self.warning = ""                   # the last solve's failure, while an older result stays shown
         self.loading = None                 # (job, box, path) while a mesh loads in a process of its own
         self._press = None
         self._drag = None
+        self._editing = {}                  # parameter -> value being slid or typed, applied when let go
+        self.widgets = {}                   # panel label -> (min, max) pixel corners, for scripts
+        self.panel_rows = {}                # panel part -> its y in the panel (the report shows them)
         self._wanted = 0                    # id of the newest request submitted
         self._applied = 0                   # id of the newest reply applied
         self.frame_times = []
@@ -127,6 +140,8 @@ class App:
         self.merge_field = "localized"
         self.merge_view = False
         self._merge_job = None
+        self._merge_framed = None           # id of the merge result the camera was framed on
+        self._deform_view = None            # the deformation view's camera while the merge is shown
         self.autosave = None                # Autosave, set by main()
         self.use_gizmo = False
         self._gizmo = None
@@ -148,6 +163,7 @@ class App:
         if old is not None:
             old.stop()
         self.session = Session(mesh, params or (self.session.params if hasattr(self, "session") else None))
+        self.paths.update(default_paths(mesh.path))
         self.worker = _solver_worker(mesh)
         self.V_shown = mesh.V.copy()
         self.U_shown = np.zeros_like(mesh.V)
@@ -159,6 +175,7 @@ class App:
         self._drawn = None                  # (handles, fixed, shown result) the point sets show
         self.stats = None
         self.warning = ""
+        self._lams_seen = {}                # (energy, discretization) -> (min, max) lam radius control found
         self._wanted = self._applied = 0
         self._register()
 
@@ -219,7 +236,20 @@ class App:
     # -- solving -------------------------------------------------------
     def submit(self, canonical=False):
         self._wanted = self.worker.submit(self.session.request(canonical=canonical))
+        self._submitted[self._wanted] = time.perf_counter()
+        for k in [k for k in self._submitted if k < self._applied]:
+            del self._submitted[k]
         self._update_points()
+
+    @property
+    def notice(self):
+        return self._notice
+
+    @notice.setter
+    def notice(self, text):
+        """A one-line message; it stays until another replaces it or a solve asked for after it succeeds."""
+        self._notice = text
+        self._notice_after = getattr(self, "_wanted", 0)
 
     @property
     def solving(self):
@@ -245,14 +275,23 @@ class App:
                 self.out({"event": "solve", "ok": False, "error": why, "request": newest.request.id})
             return
         self.warning = ""
-        self.V_shown, self.U_shown, self.stats = newest.V, newest.U, newest.stats
+        if self._notice and newest.request.id > self._notice_after:
+            self._notice = ""
+        t_sub = self._submitted.pop(newest.request.id, None)
+        self.V_shown, self.U_shown, self.stats = newest.V, newest.U, dict(newest.stats)
+        if t_sub is not None:
+            self.stats["waited_seconds"] = time.perf_counter() - t_sub   # from the edit to its result
         if self.merge_view:                              # shown when the deformation view comes back
             self.mag_shown, self.boundary_shown = newest.magnitude, newest.boundary
             self.inside_shown = newest.inside
             return
-        p = self.session.params
-        if p.use_radius and newest.stats.get("lam") and newest.request.params.use_radius:
-            p.lam = float(newest.stats["lam"])           # the lambda slider shows what radius control chose
+        p, q = self.session.params, newest.request.params
+        if newest.stats.get("lam") and q.use_radius:
+            key, lam = (q.energy, q.discretization), float(newest.stats["lam"])
+            lo, hi = self._lams_seen.get(key, (lam, lam))
+            self._lams_seen[key] = (min(lo, lam), max(hi, lam))
+            if p.use_radius and (p.radius, p.energy, p.discretization) == (q.radius, q.energy, q.discretization):
+                p.lam = lam                              # the lambda slider shows what radius control chose
         self.mag_shown, self.boundary_shown = newest.magnitude, newest.boundary
         self.inside_shown = newest.inside
         self.ps_mesh.update_vertex_positions(self.V_shown)
@@ -261,7 +300,7 @@ class App:
         if self.out:
             s = {k: v for k, v in self.stats.items() if k in ("status", "solver", "iterations", "solve_seconds",
                                                               "support_size", "kkt_residual", "lam", "radius",
-                                                              "mode")}
+                                                              "mode", "solves", "waited_seconds")}
             self.out({"event": "solve", "ok": True, "request": newest.request.id,
                       "canonical": newest.request.canonical, **s})
 
@@ -293,22 +332,35 @@ class App:
             return
         self._set_mesh(box["out"])
         self.notice = f"loaded {path}"
-        self.ps.reset_camera_to_home_view()
+        self.frame()
 
     def export(self, path):
         from lqh.core.mesh import write_mesh
         V = self.V_shown
         if self.session.mesh.planar:
             V = V.copy()
+        self._folder_for(path)
         write_mesh(path, V, self.session.mesh.F)
-        self.notice = f"exported {path}"
+        self.notice = f"exported {os.path.abspath(path)}"
+
+    def _folder_for(self, path):
+        """Create the default output folder on first use (only that one: a typo elsewhere is an error)."""
+        folder = Path(path).expanduser().absolute().parent
+        if folder == output_dir(self.session.mesh.path) and not folder.exists():
+            try:
+                folder.mkdir(parents=True)
+            except OSError as exc:
+                raise InputError(f"cannot create the output folder {folder}: {exc.strerror}") from None
 
     def save_session(self, path):
+        self._folder_for(path)
         self.session.save(path)
-        self.notice = f"saved session {path}"
+        self.notice = f"saved session {os.path.abspath(path)}"
 
     def load_session(self, path):
-        data = Session.read(path)
+        self._load_session_data(Session.read(path), path)
+
+    def _load_session_data(self, data, path):
         if data["mesh"] and (self.session.mesh.path is None or
                              os.path.abspath(self.session.mesh.path) != data["mesh"]):
             from lqh.core.mesh import read_mesh
@@ -325,14 +377,16 @@ class App:
     def restore(self):
         """Load the autosaved session of a run that crashed."""
         path = self.autosave.offer
-        self.autosave.offer = None
-        self.load_session(path)
+        data = Session.read(path)
+        self._load_session_data(data, path)     # (a session that does not apply keeps the offer and its file)
+        self.autosave.taken()
         self.notice = "restored the session of the last run"
 
     def screenshot(self, path):
         buf = self.ps.screenshot_to_buffer(transparent_bg=False)
+        self._folder_for(path)
         write_png(path, buf[..., :3])
-        self.notice = f"saved screenshot {path}"
+        self.notice = f"saved screenshot {os.path.abspath(path)}"
 
     def undo(self):
         if self.session.undo():
@@ -458,17 +512,69 @@ class App:
             self.merge_field = field
         if on and not self.merge_results:
             raise InputError("nothing merged yet: run a merge first")
+        was = self.merge_view
         self.merge_view = bool(on)
         ps.remove_all_structures()
         self._gizmo = None
         if not self.merge_view:
             self._register()
-            ps.reset_camera_to_home_view()
+            if was:
+                self._restore_view(self._deform_view)     # the camera the deformation view had
             return
+        if not was:
+            self._deform_view = ps.get_view_as_json()
         m, rep, mag = self.merge_results[self.merge_field]
         sm = ps.register_surface_mesh("merged", m.V, m.F, smooth_shade=True, color=(0.78, 0.8, 0.86))
         self._colors(sm, "correction |u|", mag, np.flatnonzero(support_inside(m.F, mag > 0)))
-        ps.reset_camera_to_home_view()
+        if self._merge_framed != id(self.merge_results):
+            # the first time this merge is shown: look across the seam, where the two results differ;
+            # later toggles keep the user's camera
+            self._merge_framed = id(self.merge_results)
+            moved = np.flatnonzero(mag > 0)
+            self.frame(m.V, side=m.V[moved] if len(moved) else None)
+
+    def frame(self, points=None, side=None):
+        """Point the camera so that ``points`` (default: the mesh) fill the space between polyscope's
+        panel on the left and the app's on the right, rather than the window's centre (under them).
+
+        The view looks along -z with y up (the app's home view) or, given ``side`` (points), across
+        their flattest direction (a merge seam's ring seen from the side, not end-on)."""
+        ps = self.ps
+        P = np.asarray(self.V_shown if points is None else points, dtype=float)
+        if P.ndim != 2 or not len(P):
+            return
+        if P.shape[1] == 2:
+            P = np.column_stack([P, np.zeros(len(P))])
+        lo, hi = P.min(axis=0), P.max(axis=0)
+        c = (lo + hi) / 2
+        R = max(float(np.linalg.norm(P - c, axis=1).max()), 1e-9)
+        look, up = np.array([0.0, 0.0, -1.0]), np.array([0.0, 1.0, 0.0])
+        if side is not None and len(side) >= 3:
+            S = np.asarray(side, dtype=float)
+            _, _, Vt = np.linalg.svd(S - S.mean(axis=0), full_matrices=False)
+            flat = Vt[-1]                                   # the seam ring's normal
+            if abs(flat[1]) < 0.9:                          # y stays up (polyscope's turntable turns about it)
+                look = np.cross(flat, up)
+                look /= np.linalg.norm(look)
+                look = -look if look[2] > 0 else look       # (from the +z side, like the home view)
+        W, H = ps.get_window_size()
+        gap_l, gap_r = _LEFT_PANEL_W, W - ps.get_right_gui_pane_width() - 10
+        if gap_r - gap_l < 0.3 * W:                         # a small window: use all of it
+            gap_l, gap_r = 0, W
+        t = np.tan(np.deg2rad(ps.get_view_camera_parameters().get_fov_vertical_deg()) / 2)
+        aspect = W / H
+        share = (gap_r - gap_l) / W
+        d = R / (0.92 * t * min(1.0, aspect * share))
+        right = np.cross(look, up)
+        right /= np.linalg.norm(right)
+        up = np.cross(right, look)
+        x_ndc = (gap_l + gap_r) / W - 1.0                   # where the gap's centre is, in [-1, 1]
+        target = c - x_ndc * d * t * aspect * right
+        ps.look_at_dir(tuple(target - d * look), tuple(target), tuple(up))
+
+    def _restore_view(self, view):
+        if view is not None:
+            self.ps.set_view_from_json(view)
 
     # -- the transformation gizmo ---------------------------------------
     def _handle_frame(self):
@@ -526,57 +632,86 @@ class App:
             self.submit(canonical=True)
 
     # -- panel ---------------------------------------------------------
+    def status_lines(self):
+        """The panel's three status lines, in words: what the app is doing or what the last solve did."""
+        st, e = self.stats, self.session.edit
+        if self.loading is not None:
+            return [f"loading {self.loading[2]} ...", "", ""]
+        if self.worker.setting_up:
+            what, t0 = getattr(self.worker, "stage", None) or ("starting the solver", time.monotonic())
+            return [f"setting up: {what}", f"{time.monotonic() - t0:.0f} s so far", ""]
+        if self.solving:
+            busy = self.worker.busy_seconds()
+            # a large region can take seconds: show that the solve is alive
+            return [f"solving ... {busy:.1f} s" if busy >= 0.5 else "solving ...", "", ""]
+        if not st or st["status"] == "no handles":
+            return ["ready: Ctrl+click a vertex to add a handle", "", ""]
+        if st["status"] == "needs fixed vertices":
+            return ["global mode needs fixed vertices (Alt+click);", "the mesh stays still until there are some", ""]
+        waited = st.get("waited_seconds", st["solve_seconds"])
+        took = f"{waited * 1e3:.0f} ms" if waited < 1 else f"{waited:.1f} s"
+        n = len(e.handles)
+        if not any(e.offset) and e.rotation is None:
+            first = f"{n} handle{'s' if n > 1 else ''} set: Ctrl+drag to move {'them' if n > 1 else 'it'}"
+            return [first, "", ""]
+        if st.get("solves") == 0:
+            first = f"moved, reusing the last field: {took}"
+        else:
+            it = st.get("iterations") or 0
+            first = f"solved in {took} ({it} iteration{'s' if it != 1 else ''}, {st['solver']})"
+        kkt = st.get("kkt_residual")
+        second = f"{st['support_size']:,} vertices move" + (f", KKT residual {kkt:.1e}" if kkt is not None else "")
+        third = (f"lambda {st['lam']:.4g}, radius {st.get('radius', 0):.3f} of the diagonal"
+                 if st.get("lam") is not None else "")
+        return [first, second, third]
+
+    def hint(self):
+        """Advice for a setting that surprises (shown in the notice slot when there is no notice)."""
+        s, p = self.session, self.session.params
+        if p.energy == "harmonic" and p.brush == 0 and len(s.edit.handles) == 1:
+            return ("The harmonic energy pulls a single handle vertex into a spike: set a brush radius "
+                    "(e.g. 0.03) and select the handle again for a smooth bump.")
+        if p.mode == "global" and not s.edit.fixed:
+            return "global mode needs fixed vertices (Alt+click)."
+        return ""
+
     def panel(self):
         psim, s, p = self.psim, self.session, self.session.params
         m = s.mesh
         name = Path(m.path).name if m.path else "mesh"
+        wrap = psim.GetCursorPosX() + psim.GetContentRegionAvail()[0]
+        psim.PushTextWrapPos(wrap)
+        psim.TextUnformatted(f"{name}: {m.n_vertices:,} vertices, {m.n_faces:,} faces")
+        psim.TextUnformatted(f"handles {len(s.edit.handles)}, fixed {len(s.edit.fixed)}")
+        psim.TextUnformatted("Ctrl+click: add/remove handle; Ctrl+drag a handle: move it; "
+                             "Alt+click: add/remove fixed vertex")
+        psim.Separator()
+        self.panel_rows = {"status": psim.GetCursorPosY()}
+        for line in self.status_lines():              # three lines, always: the rows below hold still
+            psim.TextUnformatted(line or " ")
+        # the warning and notice slot: a fixed height, its text wrapped (scrolls if ever longer)
+        self.panel_rows["notice"] = psim.GetCursorPosY()
+        psim.BeginChild("notices", (0.0, 4 * psim.GetTextLineHeightWithSpacing()))
         if self.autosave is not None and self.autosave.offer:
             psim.TextColored((1.0, 0.8, 0.3, 1.0), "The last run ended without closing. Restore its session?")
             if psim.Button("restore"):
                 self._guard(self.restore)
             psim.SameLine()
             if psim.Button("discard"):
-                self.autosave.offer = None
-            psim.Separator()
-        psim.TextUnformatted(f"{name}: {m.n_vertices:,} vertices, {m.n_faces:,} faces")
-        psim.TextUnformatted(f"handles {len(s.edit.handles)}, fixed {len(s.edit.fixed)}")
-        psim.TextUnformatted("Ctrl+click: add/remove handle")
-        psim.TextUnformatted("Ctrl+drag a handle: move it")
-        psim.TextUnformatted("Alt+click: add/remove fixed vertex")
-        psim.Separator()
-        if self.loading is not None:
-            psim.TextUnformatted(f"loading {self.loading[2]} ...")
-        if self.worker.setting_up:
-            psim.TextUnformatted("setting up the operators and the solver ...")
-        elif self.solving:
-            busy = self.worker.busy_seconds()
-            # a large region can take seconds: show that the solve is alive
-            psim.TextUnformatted(f"solving ... {busy:.1f} s" if busy >= 0.5 else "solving ...")
-        elif self.stats:
-            st = self.stats
-            kkt = st.get("kkt_residual")
-            psim.TextUnformatted(f"{st['status']} by {st['solver']}, {st.get('iterations', 0)} it, "
-                                 f"{st['solve_seconds'] * 1e3:.1f} ms")
-            psim.TextUnformatted(f"support {st['support_size']:,}, KKT {kkt:.1e}" if kkt is not None else
-                                 f"support {st['support_size']:,}")
-            if st.get("lam") is not None:
-                psim.TextUnformatted(f"lam {st['lam']:.4g}, radius {st.get('radius', 0):.3f} of the diagonal")
-        psim.PushTextWrapPos(_PANEL_W - 20)
+                self.autosave.discard()
         if self.warning:
             psim.TextColored((1.0, 0.45, 0.2, 1.0), self.warning)
-        if self.notice:
-            psim.TextColored((0.6, 0.85, 1.0, 1.0), self.notice)
+        note = self.notice or self.hint()
+        if note:
+            psim.TextColored((0.6, 0.85, 1.0, 1.0), note)
+        psim.EndChild()
         psim.PopTextWrapPos()
+        self.panel_rows["controls"] = psim.GetCursorPosY()
         psim.Separator()
         psim.PushItemWidth(170)
-        lo, hi = _LAM_RANGE[p.discretization]
-        ch, v = psim.SliderFloat("lambda", float(np.clip(p.lam, lo, hi)), lo, hi, format="%.3g",
-                                 flags=psim.ImGuiSliderFlags_Logarithmic)
-        if ch:
-            self._guard(lambda: self.set_param(lam=float(v)))
-        ch, v = psim.SliderFloat("radius", float(p.radius), 0.01, 1.0, format="%.3f")
-        if ch:
-            self._guard(lambda: self.set_param(radius=float(v)))
+        lo, hi = self.lam_range()
+        self._slider("lambda", "lam", p.lam, lo, hi, "%.3g", psim.ImGuiSliderFlags_Logarithmic)
+        self._slider("radius", "radius", p.radius, 0.01, 1.0, "%.3f")
         ch, v = psim.Checkbox("set lambda by radius", p.use_radius)
         if ch:
             self._guard(lambda: self.set_param(use_radius=bool(v)))
@@ -586,9 +721,7 @@ class App:
             ch, i = psim.Combo(label, items.index(getattr(p, key)), list(items))
             if ch:
                 self._guard(lambda: self.set_param(**{key: items[i]}))
-        ch, v = psim.SliderFloat("brush", float(p.brush), 0.0, 0.2, format="%.3f")
-        if ch:
-            self._guard(lambda: self.set_param(brush=float(v)))
+        self._slider("brush", "brush", p.brush, 0.0, 0.2, "%.3f")
         psim.PopItemWidth()
         psim.Separator()
         changed = False
@@ -629,13 +762,16 @@ class App:
                     if psim.RadioButton(f, self.merge_field == f) and self.merge_field != f:
                         self._guard(self.show_merge, True, f)
                 r = self.merge_results[self.merge_field][1]
+                psim.PushTextWrapPos(psim.GetCursorPosX() + psim.GetContentRegionAvail()[0])
                 psim.TextUnformatted(f"{r.field}: {r.moved_source_vertices:,}/{r.source_vertices:,} source vertices "
                                      f"moved, max correction {r.max_correction:.3g}")
                 psim.TextUnformatted(f"{r.output_vertices:,} vertices, seam {r.seam_mode}, "
                                      f"{'watertight' if r.boundary_loops == 0 else f'{r.boundary_loops} loops'}, "
                                      f"{r.solve_seconds * 1e3:.0f} ms")
-        if not psim.CollapsingHeader("files (export, sessions, screenshot, open)",
-                                     psim.ImGuiTreeNodeFlags_DefaultOpen):
+                psim.PopTextWrapPos()
+        self.panel_rows["files"] = psim.GetCursorPosY()
+        if not psim.CollapsingHeader("files (export, sessions, screenshot, open)"):
+            self.panel_rows["end"] = psim.GetCursorPosY()
             return
         for key, label, fn in (("export", "export", self.export), ("session", "save session", self.save_session),
                                ("session", "load session", self.load_session),
@@ -646,6 +782,34 @@ class App:
             psim.SameLine()
             if psim.Button(label):
                 self._guard(fn, self.paths[key])
+        self.panel_rows["end"] = psim.GetCursorPosY()
+
+    def lam_range(self):
+        """The lambda slider's range: the discretization's usual range, widened to reach _LAM_REACH
+        beyond the lams radius control found on this mesh for the energy and discretization shown."""
+        p = self.session.params
+        lo, hi = _LAM_RANGE[p.discretization]
+        seen = self._lams_seen.get((p.energy, p.discretization))
+        if seen:
+            lo, hi = min(lo, seen[0] / _LAM_REACH), max(hi, seen[1] * _LAM_REACH)
+        return lo, hi
+
+    def _slider(self, label, key, value, lo, hi, fmt, flags=0):
+        """A slider whose value is applied once, when it is let go: at the mouse's release, or for a
+        typed value (Ctrl+click) at Enter or when the field loses focus; Escape drops a typed value.
+        Until then it shows what is being slid or typed, and nothing is solved."""
+        psim = self.psim
+        shown = self._editing.get(key, value)
+        ch, v = psim.SliderFloat(label, float(shown if key in self._editing else np.clip(value, lo, hi)), lo, hi,
+                                 format=fmt, flags=flags)
+        self.widgets[label] = (tuple(psim.GetItemRectMin()), tuple(psim.GetItemRectMax()))
+        if ch:
+            self._editing[key] = float(str(np.float32(v)))    # ImGui's float32: typed 0.4 is 0.4, not 0.40000000596
+        if psim.IsItemDeactivatedAfterEdit() and key in self._editing:
+            typed = self._editing.pop(key)
+            self._guard(lambda: self.set_param(**{key: typed}))
+        elif not psim.IsItemActive():
+            self._editing.pop(key, None)
 
     def callback(self):
         t0 = time.perf_counter()
@@ -700,6 +864,42 @@ class App:
         io.AddKeyEvent(mod, False)
         self.tick()
 
+    def _key(self, key, mod=None):
+        io = self.psim.GetIO()
+        if mod is not None:
+            io.AddKeyEvent(mod, True)
+        io.AddKeyEvent(key, True)
+        self.tick()
+        io.AddKeyEvent(key, False)
+        if mod is not None:
+            io.AddKeyEvent(mod, False)
+        self.tick()
+
+    def _type(self, widget, text, end="enter"):
+        """Type into a panel slider as a user does: Ctrl+click it, Ctrl+A, the characters, then ``end``."""
+        psim = self.psim
+        io = psim.GetIO()
+        self.tick()
+        if widget not in self.widgets:
+            raise InputError(f"no panel slider {widget!r} on screen (known: {', '.join(self.widgets)})")
+        (x0, y0), (x1, y1) = self.widgets[widget]
+        self._events(psim.ImGuiMod_Ctrl, ((x0 + x1) / 2, (y0 + y1) / 2))
+        self._key(psim.ImGuiKey_A, psim.ImGuiMod_Ctrl)
+        for ch in text:
+            io.AddInputCharacter(ord(ch))
+            self.tick()
+        if end == "enter":
+            self._key(psim.ImGuiKey_Enter)
+        elif end == "escape":
+            self._key(psim.ImGuiKey_Escape)
+        else:                                              # a click on the panel's empty space below
+            io.AddMousePosEvent(float(x0), float(y1 + 4 * psim.GetTextLineHeightWithSpacing()))
+            self.tick()
+            io.AddMouseButtonEvent(0, True)
+            self.tick()
+            io.AddMouseButtonEvent(0, False)
+            self.tick()
+
     def _vertex(self, v):
         if not 0 <= v < len(self.V_shown):
             raise InputError(f"vertex {v} is out of range (the mesh has {len(self.V_shown)} vertices)")
@@ -735,6 +935,8 @@ class App:
             self._events(psim.ImGuiMod_Ctrl, a, b, int(arg.get("steps", 10)))
         elif kind == "set":
             self.set_param(**arg)
+        elif kind == "type":
+            self._type(arg["widget"], arg["text"], arg.get("end", "enter"))
         elif kind == "wait":
             self.wait_solve()
         elif kind == "undo":
@@ -788,7 +990,9 @@ class App:
                               "handles": list(e.handles), "fixed": list(e.fixed), "offset": list(e.offset),
                               "window": list(self.ps.get_window_size()), "stats": self.stats,
                               "params": dict(self.session.params.__dict__), "rss_mb": _rss_mb(),
-                              "warning": self.warning, "notice": self.notice,
+                              "warning": self.warning, "notice": self.notice, "status": self.status_lines(),
+                              "hint": self.hint(), "panel_rows": self.panel_rows, "undo": self.session.can_undo,
+                              "lam_range": list(self.lam_range()), "paths": self.paths,
                               "merge": {f: r.to_dict() for f, (_, r, _) in self.merge_results.items()},
                               "merge_view": self.merge_field if self.merge_view else None}), flush=True)
         elif kind == "project":
@@ -845,6 +1049,9 @@ def check_script(actions, where="script", n_vertices=2 ** 62):
             ok = isinstance(arg, dict) and set(arg) == {"source", "target"} and all(isinstance(v, str) for v in arg.values())
         elif kind == "merge_view":
             ok = arg in ("harmonic", "localized", False)
+        elif kind == "type":
+            ok = (isinstance(arg, dict) and arg.get("widget") in _TYPED_WIDGETS and isinstance(arg.get("text"), str)
+                  and arg.get("end", "enter") in ("enter", "escape", "away") and set(arg) <= {"widget", "text", "end"})
         elif kind == "gizmo":
             ok = (isinstance(arg, dict) and arg and set(arg) <= {"translate", "rotate"}
                   and (not "translate" in arg or (isinstance(arg["translate"], list) and len(arg["translate"]) == 3))
@@ -877,7 +1084,7 @@ def _parser():
 
 def configure(ps, size=None):
     """The view settings of the app's window (after ``ps.init``): size, panel width, no ground, y up."""
-    ps.set_window_size(*(size or (1280, 800)))
+    ps.set_window_size(*(size or _WINDOW))
     ps.set_right_gui_pane_width(_PANEL_W)
     ps.set_ground_plane_mode("none")
     ps.set_up_dir("y_up")
@@ -924,6 +1131,7 @@ def _main(args):
 
     import polyscope as ps
     ps.set_use_prefs_file(False)
+    ps.set_window_size(*(args.size or _WINDOW))     # before init: the window opens at its final size
     ps.set_program_name("lqh")
     ps.set_print_prefix("[lqh] ")
     try:
@@ -938,6 +1146,7 @@ def _main(args):
     configure(ps, args.size)
     out = (lambda d: print(json.dumps(d), flush=True)) if args.headless else None
     app = App(mesh, headless=args.headless, out=out)
+    app.frame()
     from lqh.app.state import Autosave
     app.autosave = Autosave.start()
     if app.autosave.offer and out:
