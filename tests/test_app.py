@@ -436,3 +436,81 @@ print(json.dumps({{"U": app.U_shown.tolist(), "grey": grey.tolist(), "visible": 
             if _greyish(block).any():
                 specks.append(v)
     assert sum(inside[v] for v, _ in out["visible"]) > 0 and not specks, specks
+
+
+def test_typed_values_notices_undo_and_the_panel_as_a_newcomer_meets_them(tmp_path, sphere):
+    """Issue 21 items 1, 4, 5, 6, 7, 8, 9 through the scripted input path (synthetic keys and mouse)."""
+    path, V, F = sphere
+    v = front_vertex(V)
+    s = [tmp_path / f"s{k}.json" for k in range(6)]
+    rest = tmp_path / "rest.obj"
+    acts = [CAM, {"report": True}, {"wait": "ready"}, {"report": True},                         # 0 set-up, 1 ready
+            {"ctrl_click": {"vertex": v}}, {"wait": "solve"}, {"report": True},                 # 2 a handle
+            {"drag": {"vertex": v, "by": [60, -40], "steps": 4}}, {"wait": "solve"}, {"report": True},   # 3
+            {"save_session": str(s[0])},
+            {"type": {"widget": "radius", "text": "0"}}, {"report": True},                      # 4 refused
+            {"type": {"widget": "radius", "text": "0.4"}}, {"wait": "solve"}, {"report": True},  # 5 one solve
+            {"save_session": str(s[1])},
+            {"type": {"widget": "radius", "text": "0.1", "end": "escape"}}, {"wait": "solve"}, {"report": True},  # 6
+            {"type": {"widget": "lambda", "text": "2000", "end": "away"}}, {"wait": "solve"}, {"report": True},  # 7
+            {"save_session": str(s[2])},
+            {"undo": True}, {"wait": "solve"}, {"save_session": str(s[3])},
+            {"undo": True}, {"wait": "solve"}, {"save_session": str(s[4])},
+            {"redo": True}, {"redo": True}, {"wait": "solve"}, {"save_session": str(s[5])},
+            {"set": {"mode": "global"}}, {"wait": "solve"}, {"report": True}, {"export": str(rest)},   # 8
+            {"set": {"mode": "grouped", "energy": "harmonic"}}, {"wait": "solve"}, {"report": True}]  # 9
+    code, ev, err = run_app(tmp_path, acts, mesh=path, extra=["--size", "1280", "800"])
+    assert code == 0, err
+    rep = [e for e in ev if e["event"] == "report"]
+    assert rep[0]["status"][0].startswith(("setting up: ", "ready"))
+    assert rep[1]["status"][0] == "ready: Ctrl+click a vertex to add a handle"
+    assert rep[2]["status"][0] == "1 handle set: Ctrl+drag to move it"
+    assert rep[3]["status"][0].startswith("solved in ") and "vertices move" in rep[3]["status"][1]
+    # typed values: "0" is refused with one notice and no solve; "0.4" starts exactly one solve
+    assert rep[4]["notice"] == "error: radius must be a positive number, got 0.0"
+    assert rep[4]["params"] == rep[3]["params"]
+    at = [k for k, e in enumerate(ev) if e["event"] == "report"]
+
+    def solves_between(a, b):
+        return [e for e in ev[at[a]:at[b]] if e["event"] == "solve"]
+    assert solves_between(3, 4) == []
+    typed = solves_between(4, 5)
+    assert len(typed) == 1 and abs(typed[0]["radius"] - 0.4) < 0.03
+    assert rep[5]["params"]["radius"] == 0.4 and rep[5]["notice"] == ""          # the notice went at the good solve
+    assert solves_between(5, 6) == [] and rep[6]["params"] == rep[5]["params"]    # Escape: nothing changed
+    typed = solves_between(6, 7)
+    assert len(typed) == 1 and typed[0]["lam"] == 2000.0
+    data = [json.loads(f.read_text()) for f in s]
+    assert data[2]["params"]["lam"] == 2000.0 and not data[2]["params"]["use_radius"]
+    assert data[3] == data[1] and data[4] == data[0] and data[5] == data[2]          # undo/redo: exactly
+    # the panel: its rows hold still whatever the status and notices say, and it fits the window
+    assert all(r["panel_rows"] == rep[0]["panel_rows"] for r in rep)
+    assert rep[0]["panel_rows"]["end"] < 800 - 30          # (the panel starts 10 px down; 914 before)
+    assert rep[0]["paths"]["export"] == str(path.parent / "sphere-deformed.obj")
+    # global mode with no fixed vertices keeps the mesh still, and says why
+    assert "needs fixed vertices" in rep[8]["status"][0]
+    np.testing.assert_array_equal(lqh.read_mesh(rest).V, V)
+    assert "brush radius" in rep[9]["hint"]
+
+
+def test_merge_toggles_keep_the_users_camera(tmp_path):
+    """Issue 21 item 3: the merge result is framed (from the side of its seam) the first time it is shown;
+    toggling between the fields keeps the camera the user set, and the deformation view gets its own back."""
+    body, head = ROOT / "assets" / "merge_body.obj", ROOT / "assets" / "merge_head.obj"
+    user = {"camera": {"eye": [1.5, 0.4, 4.0], "target": [0.1, 0.0, 2.0]}}
+    code, ev, err = run_app(tmp_path, [{"report": True}, {"merge": {"source": str(head), "target": str(body)}},
+                                       {"report": True}, user, {"report": True}, {"merge_view": "harmonic"},
+                                       {"report": True}, {"merge_view": "localized"}, {"report": True},
+                                       {"merge_view": False}, {"report": True}])
+    assert code == 0, err
+    cams = [np.array(e["camera"]["viewMat"]) for e in ev if e["event"] == "report"]
+    deform, framed, mine, harmonic, localized, back = cams
+    assert np.abs(framed - deform).max() > 1e-3 and np.abs(mine - framed).max() > 1e-3
+    np.testing.assert_array_equal(harmonic, mine)
+    np.testing.assert_array_equal(localized, mine)
+    np.testing.assert_array_equal(back, deform)
+    # framed from the side: the seam's axis (the merged shape's long axis) lies across the view, not along it
+    look = -framed.reshape(4, 4)[2, :3]
+    m = lqh.read_mesh(body)
+    _, _, Vt = np.linalg.svd(m.V - m.V.mean(axis=0), full_matrices=False)
+    assert abs(look @ Vt[0]) < 0.3

@@ -55,7 +55,7 @@ ACTIONS = {
             'synthetic Ctrl+drag',
     "set": '{"lam": v} or {"radius": v, "mode": ..., "energy": ..., "discretization": ..., "solver": ..., '
            '"use_radius": bool, "brush": v}',
-    "wait": '"solve": wait until the newest solve is applied',
+    "wait": '"solve": wait until the newest solve is applied; "ready": until the solver is set up',
     "undo": "true", "redo": "true", "reset": "true",
     "screenshot": "path.png", "export": "path.obj|ply|off|stl", "save_session": "path.json",
     "project": "vertex id: print its pixel position as JSON (for writing scripts)",
@@ -939,6 +939,9 @@ class App:
             self._type(arg["widget"], arg["text"], arg.get("end", "enter"))
         elif kind == "wait":
             self.wait_solve()
+            while arg == "ready" and self.worker.setting_up:
+                time.sleep(0.01)
+                self.tick()
         elif kind == "undo":
             self.undo()
         elif kind == "redo":
@@ -1038,7 +1041,7 @@ def check_script(actions, where="script", n_vertices=2 ** 62):
         elif kind == "set":
             ok = isinstance(arg, dict) and arg and all(x in Params.__dataclass_fields__ for x in arg)
         elif kind == "wait":
-            ok = arg == "solve"
+            ok = arg in ("solve", "ready")
         elif kind in ("load", "load_session", "screenshot", "export", "save_session"):
             ok = isinstance(arg, str) and arg != ""
         elif kind == "project":
