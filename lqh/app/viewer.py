@@ -82,7 +82,7 @@ _LAM_RANGE = {"consistent": (1.0, 1e9), "paper": (1e-4, 1e4)}
 _LAM_REACH = 100.0
 _PANEL_W = 360
 _WINDOW = (1280, 800)
-_LEFT_PANEL_W = 320                 # polyscope's own panels on the left (300 px wide, 10 px from the edge)
+_LEFT_PANEL_W = 345                 # polyscope's own panels on the left end 335 px from the edge (seen on Xvfb)
 
 
 def _solver_worker(mesh):
@@ -658,7 +658,8 @@ class App:
             first = f"moved, reusing the last field: {took}"
         else:
             it = st.get("iterations") or 0
-            first = f"solved in {took} ({it} iteration{'s' if it != 1 else ''}, {st['solver']})"
+            how = f"{it} iteration{'s' if it != 1 else ''}, {st['solver']}" if it else st["solver"]
+            first = f"solved in {took} ({how})"
         kkt = st.get("kkt_residual")
         second = f"{st['support_size']:,} vertices move" + (f", KKT residual {kkt:.1e}" if kkt is not None else "")
         third = (f"lambda {st['lam']:.4g}, radius {st.get('radius', 0):.3f} of the diagonal"
@@ -683,15 +684,24 @@ class App:
         psim.PushTextWrapPos(wrap)
         psim.TextUnformatted(f"{name}: {m.n_vertices:,} vertices, {m.n_faces:,} faces")
         psim.TextUnformatted(f"handles {len(s.edit.handles)}, fixed {len(s.edit.fixed)}")
-        psim.TextUnformatted("Ctrl+click: add/remove handle; Ctrl+drag a handle: move it; "
-                             "Alt+click: add/remove fixed vertex")
+        # (short lines: a scrollbar, when a section is open, narrows the panel without re-wrapping them)
+        psim.TextUnformatted("Ctrl+click: add/remove a handle")
+        psim.TextUnformatted("Ctrl+drag a handle: move it")
+        psim.TextUnformatted("Alt+click: add/remove a fixed vertex")
         psim.Separator()
         self.panel_rows = {"status": psim.GetCursorPosY()}
-        for line in self.status_lines():              # three lines, always: the rows below hold still
-            psim.TextUnformatted(line or " ")
-        # the warning and notice slot: a fixed height, its text wrapped (scrolls if ever longer)
+        line_h = psim.GetTextLineHeightWithSpacing()
+        # the status and the notices have slots of fixed height, their text wrapped: the rows below hold still
+        psim.BeginChild("status", (0.0, 3 * line_h + 4))
+        psim.PushTextWrapPos(0.0)                       # (a child window wraps at its own edge)
+        for line in self.status_lines():
+            if line:
+                psim.TextUnformatted(line)
+        psim.PopTextWrapPos()
+        psim.EndChild()
         self.panel_rows["notice"] = psim.GetCursorPosY()
-        psim.BeginChild("notices", (0.0, 4 * psim.GetTextLineHeightWithSpacing()))
+        psim.BeginChild("notices", (0.0, 4 * line_h))        # (scrolls if ever longer)
+        psim.PushTextWrapPos(0.0)
         if self.autosave is not None and self.autosave.offer:
             psim.TextColored((1.0, 0.8, 0.3, 1.0), "The last run ended without closing. Restore its session?")
             if psim.Button("restore"):
@@ -704,6 +714,7 @@ class App:
         note = self.notice or self.hint()
         if note:
             psim.TextColored((0.6, 0.85, 1.0, 1.0), note)
+        psim.PopTextWrapPos()
         psim.EndChild()
         psim.PopTextWrapPos()
         self.panel_rows["controls"] = psim.GetCursorPosY()
@@ -725,11 +736,13 @@ class App:
         psim.PopItemWidth()
         psim.Separator()
         changed = False
-        ch, self.show_cmap = psim.Checkbox("displacement colormap", self.show_cmap)
+        ch, self.show_cmap = psim.Checkbox("colours", self.show_cmap)        # (one row: the panel fits 800 px)
         changed |= ch
-        ch, self.show_boundary = psim.Checkbox("support boundary", self.show_boundary)
+        psim.SameLine()
+        ch, self.show_boundary = psim.Checkbox("support rim", self.show_boundary)
         changed |= ch
-        ch, self.show_vectors = psim.Checkbox("displacement vectors", self.show_vectors)
+        psim.SameLine()
+        ch, self.show_vectors = psim.Checkbox("vectors", self.show_vectors)
         changed |= ch
         if changed:
             self._update_quantities()
