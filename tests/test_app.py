@@ -514,3 +514,19 @@ def test_merge_toggles_keep_the_users_camera(tmp_path):
     m = lqh.read_mesh(body)
     _, _, Vt = np.linalg.svd(m.V - m.V.mean(axis=0), full_matrices=False)
     assert abs(look @ Vt[0]) < 0.3
+
+
+def test_a_mesh_opens_between_the_panels(tmp_path):
+    """Issue 21 item 5: the blob opens in the space between polyscope's panel (left, to 335 px) and the
+    app's (right, 360 px); in a 640-px window (only the app's panel) a drag on it works."""
+    from lqh.core.demo import demo_mesh_path
+    V = lqh.read_mesh(demo_mesh_path("blob.obj")).V
+    ends = [int(np.argmin(V[:, 0])), int(np.argmax(V[:, 0])), int(np.argmin(V[:, 1])), int(np.argmax(V[:, 1]))]
+    code, ev, err = run_app(tmp_path, [{"project": v} for v in ends], extra=["--size", "1280", "800"])
+    assert code == 0, err
+    px = [e["pixel"] for e in ev if e["event"] == "project"]
+    assert all(335 < x < 1280 - 360 and 0 < y < 800 for x, y in px), px
+    code, ev, err = run_app(tmp_path, [{"select": [6965]}, {"drag": {"vertex": 6965, "by": [40, -30], "steps": 4}},
+                                       {"wait": "solve"}, {"report": True}], extra=["--size", "640", "480"])
+    assert code == 0, err
+    assert any(x != 0 for x in [e for e in ev if e["event"] == "report"][-1]["offset"])

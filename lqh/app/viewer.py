@@ -82,6 +82,7 @@ _LAM_RANGE = {"consistent": (1.0, 1e9), "paper": (1e-4, 1e4)}
 _LAM_REACH = 100.0
 _PANEL_W = 360
 _WINDOW = (1280, 800)
+_NARROW = 1000                      # narrower windows show only the app's panel (see configure)
 _LEFT_PANEL_W = 345                 # polyscope's own panels on the left end 335 px from the edge (seen on Xvfb)
 
 
@@ -558,8 +559,8 @@ class App:
                 look /= np.linalg.norm(look)
                 look = -look if look[2] > 0 else look       # (from the +z side, like the home view)
         W, H = ps.get_window_size()
-        gap_l, gap_r = _LEFT_PANEL_W, W - ps.get_right_gui_pane_width() - 10
-        if gap_r - gap_l < 0.3 * W:                         # a small window: use all of it
+        gap_l, gap_r = (_LEFT_PANEL_W if W >= _NARROW else 0), W - ps.get_right_gui_pane_width() - 10
+        if gap_r - gap_l < 0.2 * W:                         # (no room at all: the whole window)
             gap_l, gap_r = 0, W
         t = np.tan(np.deg2rad(ps.get_view_camera_parameters().get_fov_vertical_deg()) / 2)
         aspect = W / H
@@ -1101,6 +1102,8 @@ def _parser():
 def configure(ps, size=None):
     """The view settings of the app's window (after ``ps.init``): size, panel width, no ground, y up."""
     ps.set_window_size(*(size or _WINDOW))
+    # a window too narrow for both panels and the mesh between them leaves out polyscope's own
+    ps.set_build_default_gui_panels((size or _WINDOW)[0] >= _NARROW)
     ps.set_right_gui_pane_width(_PANEL_W)
     ps.set_ground_plane_mode("none")
     ps.set_up_dir("y_up")
