@@ -486,3 +486,19 @@ def test_no_autosave_file_is_left_behind_after_a_crash_and_a_restart(session, tm
     assert sorted(p.name for p in folder.iterdir()) == ["autosave.json"]
     assert json.loads((folder / "autosave.json").read_text())["handles"] == [3]
     assert Autosave.start(folder).offer is None
+
+
+def test_default_file_paths_follow_the_mesh(tmp_path, monkeypatch):
+    """Issue 21 item 9: export, session and screenshot default to the mesh's folder with its name; the
+    built-in meshes (in the cache) and unwritable folders use ~/lqh; $LQH_OUTPUT_DIR overrides."""
+    from lqh.app.state import default_paths
+    from lqh.core.demo import demo_mesh_path
+    monkeypatch.delenv("LQH_OUTPUT_DIR", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    (tmp_path / "meshes").mkdir()
+    p = default_paths(tmp_path / "meshes" / "bunny.obj")
+    assert p["export"] == str(tmp_path / "meshes" / "bunny-deformed.obj")
+    assert p["session"] == str(tmp_path / "meshes" / "bunny-session.json")
+    assert default_paths(demo_mesh_path("blob.obj"))["export"] == str(tmp_path / "home" / "lqh" / "blob-deformed.obj")
+    monkeypatch.setenv("LQH_OUTPUT_DIR", str(tmp_path / "out"))
+    assert default_paths(tmp_path / "meshes" / "bunny.obj")["screenshot"] == str(tmp_path / "out" / "bunny.png")
