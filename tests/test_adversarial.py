@@ -616,7 +616,8 @@ def _script_cases():
             "drag": {"vertex": 1, "by": [3, 4], "steps": 5}, "set": {"lam": 1e3, "mode": "paper"},
             "wait": "solve", "undo": True, "redo": True, "reset": True, "restore": True, "report": True,
             "project": 4, "pause": 0.5, "merge": {"source": "a.obj", "target": "b.obj"},
-            "merge_view": "harmonic", "gizmo": {"translate": [0, 0, 0.1], "rotate": [0, 0, 1, 10]}}
+            "merge_view": "harmonic", "gizmo": {"translate": [0, 0, 0.1], "rotate": [0, 0, 1, 10]},
+            "type": {"widget": "radius", "text": "0.4", "end": "enter"}}
     from lqh.app.viewer import ACTIONS
     assert set(good) == set(ACTIONS)                     # every action has a case
     for kind, arg in good.items():
@@ -655,7 +656,8 @@ def test_script_garbage_in_every_argument_is_one_line_naming_it():
                     | {(k, v) for k in ("select", "fix") for v in ("[]", "[1, 2]")}
                     | {("drag", '{"by": [1, 2], "steps": 5, "vertex": 1}'),
                        ("merge", '{"source": "abc", "target": "b.obj"}'),
-                       ("merge", '{"source": "a.obj", "target": "abc"}')})
+                       ("merge", '{"source": "a.obj", "target": "abc"}'),
+                       ("type", '{"end": "enter", "text": "abc", "widget": "radius"}')})
     for kind, arg in accepted:
         key = (kind, json.dumps(arg, sort_keys=True))
         assert key in valid or key in really_valid, f"accepted garbage: {kind} {arg!r}"

@@ -259,7 +259,7 @@ ACTION_ARGS = {
                    what='{"from": [x, y], "to": [x, y], "steps": n} or {"vertex": i, "by": [dx, dy], "steps": n}'),
     "set": record(PARAMS, what="an object of solve parameters"),
     "wait": choice("solve", "ready"),
-    "type": record({"widget": choice("lambda", "radius", "brush"), "text": text(nonempty=False),
+    "type": record({"widget": choice("lambda", "radius", "brush"), "text": text(),
                     "end": choice("enter", "escape", "away")}, required=("widget", "text"),
                    what='{"widget": "lambda"|"radius"|"brush", "text": "...", "end": "enter"|"escape"|"away"}'),
     "undo": _TRUE, "redo": _TRUE, "reset": _TRUE, "restore": _TRUE, "report": _TRUE,
