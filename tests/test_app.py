@@ -383,7 +383,7 @@ def test_no_vertex_inside_the_support_is_drawn_as_not_moved(tmp_path, radius):
     by displacement, not in the "not moved" grey, in the colours given to the viewer and on screen."""
     shot = tmp_path / "shot.png"
     body = f"""
-from lqh.viz.figures import ZERO_GREY
+from lqh.viz.colours import ZERO_GREY
 act({{"set": {{"radius": {radius}}}}}); act({{"select": [6965]}})
 act({{"drag": {{"vertex": 6965, "by": [60, -50], "steps": 10}}}}); act({{"wait": "solve"}})
 act({{"screenshot": {str(shot)!r}}})

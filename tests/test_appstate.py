@@ -138,7 +138,7 @@ def test_exact_zeros_inside_the_region_and_at_its_rim_are_inside_the_support():
     """Issue 21 item 2: single still vertices, and a run of them joined to the still part along the rim,
     are inside; the still part proper is outside, up to the moved rim; colours follow."""
     from lqh.app.state import displacement_colors, support_inside
-    from lqh.viz.figures import ZERO_GREY
+    from lqh.viz.colours import ZERO_GREY
     V, F = lqh.grid(41, 41)
     r = np.hypot(V[:, 0] - 0.5, V[:, 1] - 0.5)
     moved = r < 0.3

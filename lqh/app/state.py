@@ -407,12 +407,12 @@ def support_inside(F, moved, min_share=0.02):
 def displacement_colors(magnitude, inside):
     """Per-vertex colours of the app's displacement view, (n, 3) floats in [0, 1].
 
-    Outside the support: the figures' "not moved" grey (:data:`lqh.viz.figures.ZERO_GREY`).
+    Outside the support: the figures' "not moved" grey (:data:`lqh.viz.colours.ZERO_GREY`).
     Inside: jet over (0, max |u|], from its darkest blue at 0; no vertex inside gets the grey,
     and as vertex colours (not one colour scale with a grey band at its foot) a triangle inside
     never blends towards it.
     """
-    from lqh.viz.figures import ZERO_GREY, jet
+    from lqh.viz.colours import ZERO_GREY, jet
     mag = np.asarray(magnitude, dtype=float)
     inside = np.asarray(inside, dtype=bool)
     top = float(mag.max()) if mag.size and mag.max() > 0 else 1.0
