@@ -204,7 +204,7 @@ def test_failed_solve_keeps_the_last_good_result_with_a_warning(tmp_path, sphere
     ([{"ctrl_click": [1]}], "bad argument for 'ctrl_click'"),
     ([{"set": {"colour": 1}}], "bad argument for 'set'"),
     ([{"select": [10 ** 9]}], "out of range"),
-    ([{"set": {"lam": -1}}], "lam must be a positive number"),
+    ([{"set": {"lam": -1}}], "\"lam\" must be a finite number > 0"),
 ])
 def test_bad_scripts_exit_2_with_one_line(tmp_path, sphere, script, msg):
     path, V, F = sphere
