@@ -104,7 +104,8 @@ def test_lambda_slider_support_is_monotone_and_undo_is_exact(tmp_path, sphere):
     for lam in (1e3, 3e3, 1e4, 3e4, 1e5):
         acts += [{"set": {"lam": lam}}, {"wait": "solve"}]
     acts += [{"drag": {"vertex": v, "by": [-50, 10], "steps": 4}}, {"wait": "solve"}, {"set": {"lam": 1e3}},
-             {"wait": "solve"}, {"undo": True}, {"wait": "solve"}, {"export": str(b)}]
+             {"wait": "solve"}, {"undo": True}, {"wait": "solve"}, {"report": True}, {"undo": True},
+             {"wait": "solve"}, {"report": True}, {"export": str(b)}]
     code, ev, err = run_app(tmp_path, acts, mesh=path)
     assert code == 0, err
     canon = [e for e in ev if e["event"] == "solve" and e["canonical"]]
@@ -115,13 +116,15 @@ def test_lambda_slider_support_is_monotone_and_undo_is_exact(tmp_path, sphere):
     assert len(sizes) == 5
     vals = [sizes[k] for k in sorted(sizes)]
     assert vals == sorted(vals, reverse=True) and vals[0] > vals[-1]
-    # undo of the second drag brings back the first drag's offset; at lam 1e3 that is the same as state a
-    # only if lam is the same, so compare with a fresh export at lam=1e3 instead:
+    # the first undo brings back lam 1e5 (the second drag stays), the second the first drag's offset
+    undone = [e for e in ev if e["event"] == "report"]
+    assert undone[0]["params"]["lam"] == 1e5 and not undone[0]["params"]["use_radius"]
+    assert undone[0]["offset"] != undone[1]["offset"] and undone[1]["params"] == undone[0]["params"]
     ma, mb = lqh.read_mesh(a), lqh.read_mesh(b)
     ref = lqh.Deformer(V, F).set_handles([[v]])
     off = ma.V[v] - V[v]
     np.testing.assert_array_equal(mb.V[v], ma.V[v])                       # the handle is back, exactly
-    np.testing.assert_allclose(mb.V, ref.deform(offsets=[off], lam=1e3).V, atol=1e-9)
+    np.testing.assert_allclose(mb.V, ref.deform(offsets=[off], lam=1e5).V, atol=1e-9)
 
 
 def test_session_save_then_load_is_bit_for_bit(tmp_path, sphere):
@@ -201,7 +204,7 @@ def test_failed_solve_keeps_the_last_good_result_with_a_warning(tmp_path, sphere
     ([{"ctrl_click": [1]}], "bad argument for 'ctrl_click'"),
     ([{"set": {"colour": 1}}], "bad argument for 'set'"),
     ([{"select": [10 ** 9]}], "out of range"),
-    ([{"set": {"lam": -1}}], "lam must be a positive number"),
+    ([{"set": {"lam": -1}}], "\"lam\" must be a finite number > 0"),
 ])
 def test_bad_scripts_exit_2_with_one_line(tmp_path, sphere, script, msg):
     path, V, F = sphere
@@ -341,3 +344,189 @@ def test_merge_runs_when_the_app_is_started_as_a_module(tmp_path):
     reports = [e for e in (json.loads(line) for line in p.stdout.splitlines() if line.startswith("{"))
                if e.get("event") == "report"]
     assert reports and set(reports[0]["merge"]) == {"harmonic", "localized"}, p.stdout[-2000:]
+
+
+IN_PROCESS = """
+import json, sys, numpy as np, polyscope as ps, lqh
+from lqh.app.viewer import App, configure
+from lqh.core.demo import demo_mesh_path
+ps.set_use_prefs_file(False); ps.set_allow_headless_backends(True); ps.init("openGL3_egl")
+configure(ps, (1024, 700)); ps.set_frame_tick_limit_fps_mode("ignore_limits")
+mesh = sys.argv[1] if len(sys.argv) > 1 and sys.argv[1] else str(demo_mesh_path("blob.obj"))
+app = App(lqh.read_mesh(mesh))
+ps.set_user_callback(app.callback); ps.set_open_imgui_window_for_user_callback(True)
+app.tick(2)
+def act(a):
+    app.run_action(a)
+"""
+
+
+def run_in_app(tmp_path, body, mesh=""):
+    """Run ``body`` in a process with an App on ``mesh`` (default: the built-in blob), driven through
+    ``act(action)`` (App.run_action, the scripted input path); returns its JSON lines."""
+    p = subprocess.run([sys.executable, "-c", IN_PROCESS + body + "\napp.worker.stop()\n", str(mesh)],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT, env=app_env(tmp_path))
+    assert p.returncode == 0, p.stderr[-3000:]
+    return [json.loads(line) for line in p.stdout.splitlines() if line.startswith("{")]
+
+
+def _greyish(rgb):
+    """Unsaturated and not dark: the "not moved" grey (and the pale specks blended towards it)."""
+    rgb = np.asarray(rgb, dtype=float)
+    mx, mn = rgb.max(axis=-1), rgb.min(axis=-1)
+    return (mx > 60) & ((mx - mn) < 0.45 * mx)
+
+
+@pytest.mark.parametrize("radius", [0.25, 0.4])
+def test_no_vertex_inside_the_support_is_drawn_as_not_moved(tmp_path, radius):
+    """Issue 21 item 2: exact zeros of the field inside the region (where it changes sign) are coloured
+    by displacement, not in the "not moved" grey, in the colours given to the viewer and on screen."""
+    shot = tmp_path / "shot.png"
+    body = f"""
+from lqh.viz.colours import ZERO_GREY
+act({{"set": {{"radius": {radius}}}}}); act({{"select": [6965]}})
+act({{"drag": {{"vertex": 6965, "by": [60, -50], "steps": 10}}}}); act({{"wait": "solve"}})
+act({{"screenshot": {str(shot)!r}}})
+V0 = app.session.mesh.V
+grey = np.all(np.abs(app.colors_shown - ZERO_GREY) < 1e-9, axis=1)
+eye = np.asarray(ps.get_view_camera_parameters().get_position(), dtype=float)
+Vs, F = app.V_shown, app.session.mesh.F
+fn = np.cross(Vs[F[:, 1]] - Vs[F[:, 0]], Vs[F[:, 2]] - Vs[F[:, 0]])
+vn = np.zeros_like(Vs)
+for k in range(3):
+    np.add.at(vn, F[:, k], fn)
+vn /= np.linalg.norm(vn, axis=1, keepdims=True)
+to_eye = eye - Vs
+facing = (vn * to_eye).sum(axis=1) > 0.5 * np.linalg.norm(to_eye, axis=1)    # seen nearly head-on
+visible = [[int(v), app.project(Vs[v])] for v in np.flatnonzero(facing & np.all(app.U_shown == 0, axis=1))]
+print(json.dumps({{"U": app.U_shown.tolist(), "grey": grey.tolist(), "visible": visible}}))
+"""
+    out = run_in_app(tmp_path, body)[-1]
+    from lqh.core.demo import demo_mesh_path
+    mesh = lqh.read_mesh(demo_mesh_path("blob.obj"))
+    F, n = mesh.F, mesh.n_vertices
+    moved = np.any(np.asarray(out["U"]) != 0, axis=1)
+    grey = np.asarray(out["grey"])
+    assert 100 < moved.sum() < n // 2
+    # independent of the app's rule: a vertex that moved, or a still one whose neighbours all moved, or a
+    # still one in a small still patch (under 1% of the mesh), is inside the support
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    A = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    A = ((A + A.T) > 0).astype(float)
+    n_moved_nb = A @ moved.astype(float)
+    surrounded = ~moved & (n_moved_nb == A.sum(axis=1).A1)
+    still = ~moved
+    S = sp.diags(still.astype(float)) @ A @ sp.diags(still.astype(float))
+    _, lab = connected_components(S, directed=False)
+    sizes = np.bincount(lab, weights=still.astype(float))
+    small = still & (sizes[lab] < 0.01 * n)
+    inside = moved | surrounded | small
+    assert surrounded.sum() + small.sum() > 0            # the case of the issue: exact zeros inside
+    assert not (grey & inside).any(), np.flatnonzero(grey & inside)[:20]
+    far = np.argmax(np.linalg.norm(mesh.V - mesh.V[6965], axis=1))
+    assert grey[far] and grey.sum() > n // 2               # the far side is drawn as not moved
+    # on screen: around every still vertex inside the support that faces the camera, no grey pixel
+    img = read_png(shot)[..., :3]
+    specks = []
+    for v, (x, y) in out["visible"]:
+        if inside[v] and 1 <= x < img.shape[1] - 1 and 1 <= y < img.shape[0] - 1:
+            block = img[int(y) - 1:int(y) + 2, int(x) - 1:int(x) + 2]
+            if _greyish(block).any():
+                specks.append(v)
+    assert sum(inside[v] for v, _ in out["visible"]) > 0 and not specks, specks
+
+
+def test_typed_values_notices_undo_and_the_panel_as_a_newcomer_meets_them(tmp_path, sphere):
+    """Issue 21 items 1, 4, 5, 6, 7, 8, 9 through the scripted input path (synthetic keys and mouse)."""
+    path, V, F = sphere
+    v = front_vertex(V)
+    s = [tmp_path / f"s{k}.json" for k in range(6)]
+    rest = tmp_path / "rest.obj"
+    acts = [CAM, {"report": True}, {"wait": "ready"}, {"report": True},                         # 0 set-up, 1 ready
+            {"ctrl_click": {"vertex": v}}, {"wait": "solve"}, {"report": True},                 # 2 a handle
+            {"drag": {"vertex": v, "by": [60, -40], "steps": 4}}, {"wait": "solve"}, {"report": True},   # 3
+            {"save_session": str(s[0])},
+            {"type": {"widget": "radius", "text": "0"}}, {"report": True},                      # 4 refused
+            {"type": {"widget": "radius", "text": "0.4"}}, {"wait": "solve"}, {"report": True},  # 5 one solve
+            {"save_session": str(s[1])},
+            {"type": {"widget": "radius", "text": "0.1", "end": "escape"}}, {"wait": "solve"}, {"report": True},  # 6
+            {"type": {"widget": "lambda", "text": "2000", "end": "away"}}, {"wait": "solve"}, {"report": True},  # 7
+            {"save_session": str(s[2])},
+            {"undo": True}, {"wait": "solve"}, {"save_session": str(s[3])},
+            {"undo": True}, {"wait": "solve"}, {"save_session": str(s[4])},
+            {"redo": True}, {"redo": True}, {"wait": "solve"}, {"save_session": str(s[5])},
+            {"set": {"mode": "global"}}, {"wait": "solve"}, {"report": True}, {"export": str(rest)},   # 8
+            {"set": {"mode": "grouped", "energy": "harmonic"}}, {"wait": "solve"}, {"report": True}]  # 9
+    code, ev, err = run_app(tmp_path, acts, mesh=path, extra=["--size", "1280", "800"])
+    assert code == 0, err
+    rep = [e for e in ev if e["event"] == "report"]
+    assert rep[0]["status"][0].startswith(("setting up: ", "ready"))
+    assert rep[1]["status"][0] == "ready: Ctrl+click a vertex to add a handle"
+    assert rep[2]["status"][0] == "1 handle set: Ctrl+drag to move it"
+    assert rep[3]["status"][0].startswith("solved in ") and "vertices move" in rep[3]["status"][1]
+    # typed values: "0" is refused with one notice and no solve; "0.4" starts exactly one solve
+    assert rep[4]["notice"] == "error: radius must be a positive number, got 0.0"
+    assert rep[4]["params"] == rep[3]["params"]
+    at = [k for k, e in enumerate(ev) if e["event"] == "report"]
+
+    def solves_between(a, b):
+        return [e for e in ev[at[a]:at[b]] if e["event"] == "solve"]
+    assert solves_between(3, 4) == []
+    typed = solves_between(4, 5)
+    assert len(typed) == 1 and abs(typed[0]["radius"] - 0.4) < 0.03
+    assert rep[5]["params"]["radius"] == 0.4 and rep[5]["notice"] == ""          # the notice went at the good solve
+    assert solves_between(5, 6) == [] and rep[6]["params"] == rep[5]["params"]    # Escape: nothing changed
+    typed = solves_between(6, 7)
+    assert len(typed) == 1 and typed[0]["lam"] == 2000.0
+    data = [json.loads(f.read_text()) for f in s]
+    assert data[2]["params"]["lam"] == 2000.0 and not data[2]["params"]["use_radius"]
+    assert data[3] == data[1] and data[4] == data[0] and data[5] == data[2]          # undo/redo: exactly
+    # the panel: its rows hold still whatever the status and notices say, and it fits the window
+    assert all(r["panel_rows"] == rep[0]["panel_rows"] for r in rep)
+    assert rep[0]["panel_rows"]["end"] < 800 - 30          # (the panel starts 10 px down; 914 before)
+    assert rep[0]["paths"]["export"] == str(path.parent / "sphere-deformed.obj")
+    # global mode with no fixed vertices keeps the mesh still, and says why
+    assert "needs fixed vertices" in rep[8]["status"][0]
+    np.testing.assert_array_equal(lqh.read_mesh(rest).V, V)
+    assert "brush radius" in rep[9]["hint"]
+
+
+def test_merge_toggles_keep_the_users_camera(tmp_path):
+    """Issue 21 item 3: the merge result is framed (from the side of its seam) the first time it is shown;
+    toggling between the fields keeps the camera the user set, and the deformation view gets its own back."""
+    body, head = ROOT / "assets" / "merge_body.obj", ROOT / "assets" / "merge_head.obj"
+    user = {"camera": {"eye": [1.5, 0.4, 4.0], "target": [0.1, 0.0, 2.0]}}
+    code, ev, err = run_app(tmp_path, [{"report": True}, {"merge": {"source": str(head), "target": str(body)}},
+                                       {"report": True}, user, {"report": True}, {"merge_view": "harmonic"},
+                                       {"report": True}, {"merge_view": "localized"}, {"report": True},
+                                       {"merge_view": False}, {"report": True}])
+    assert code == 0, err
+    cams = [np.array(e["camera"]["viewMat"]) for e in ev if e["event"] == "report"]
+    deform, framed, mine, harmonic, localized, back = cams
+    assert np.abs(framed - deform).max() > 1e-3 and np.abs(mine - framed).max() > 1e-3
+    np.testing.assert_array_equal(harmonic, mine)
+    np.testing.assert_array_equal(localized, mine)
+    np.testing.assert_array_equal(back, deform)
+    # framed from the side: the seam's axis (the merged shape's long axis) lies across the view, not along it
+    look = -framed.reshape(4, 4)[2, :3]
+    m = lqh.read_mesh(body)
+    _, _, Vt = np.linalg.svd(m.V - m.V.mean(axis=0), full_matrices=False)
+    assert abs(look @ Vt[0]) < 0.3
+
+
+def test_a_mesh_opens_between_the_panels(tmp_path):
+    """Issue 21 item 5: the blob opens in the space between polyscope's panel (left, to 335 px) and the
+    app's (right, 360 px); in a 640-px window (only the app's panel) a drag on it works."""
+    from lqh.core.demo import demo_mesh_path
+    V = lqh.read_mesh(demo_mesh_path("blob.obj")).V
+    ends = [int(np.argmin(V[:, 0])), int(np.argmax(V[:, 0])), int(np.argmin(V[:, 1])), int(np.argmax(V[:, 1]))]
+    code, ev, err = run_app(tmp_path, [{"project": v} for v in ends], extra=["--size", "1280", "800"])
+    assert code == 0, err
+    px = [e["pixel"] for e in ev if e["event"] == "project"]
+    assert all(335 < x < 1280 - 360 and 0 < y < 800 for x, y in px), px
+    code, ev, err = run_app(tmp_path, [{"select": [6965]}, {"drag": {"vertex": 6965, "by": [40, -30], "steps": 4}},
+                                       {"wait": "solve"}, {"report": True}], extra=["--size", "640", "480"])
+    assert code == 0, err
+    assert any(x != 0 for x in [e for e in ev if e["event"] == "report"][-1]["offset"])
