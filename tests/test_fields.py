@@ -488,8 +488,7 @@ def test_the_exact_path_through_window_regrowth_and_a_full_column_cache(monkeypa
     """A window of one ring of Q (every entering vertex is at its edge, so the window grows on the
     way) and a column cache of 24 (the path passes it; the base is refactored after): the
     path still lands on the optimum, which Clarabel confirms."""
-    from lqh.solvers import homotopy, local
-    monkeypatch.setattr(local._Base, "max_columns", 24)
+    from lqh.solvers import homotopy
     regrown = []
     real = homotopy.ExactPath._regrow
 
@@ -510,6 +509,7 @@ def test_the_exact_path_through_window_regrowth_and_a_full_column_cache(monkeypa
     backend = field.backend("local")
     backend.exact_batch = 10 ** 9
     backend.margin = 1
+    backend.max_columns = 24
     lam = lam_for_radius(field.E, 0, 1.0, 0.8)             # a ~340-vertex support
     for p in (1.0, 1.05, 1.1, 1.15):
         res = field.solve([0], [p], lam)
@@ -567,7 +567,7 @@ def test_a_singular_border_in_the_exact_path_hands_over_to_the_batched_path(monk
         field = lqh.LocalizedField(V, F, solver="local")
         backend = field.backend("local")
         backend.exact_batch = 10 ** 9
-        homotopy.ExactPath.refresh = 4 if fail_at else 64
+        backend.path_refresh = 4 if fail_at else 64
         field.solve([0], [1.0], lam)
         calls = []
         real_inv = np.linalg.inv
@@ -582,7 +582,6 @@ def test_a_singular_border_in_the_exact_path_hands_over_to_the_batched_path(monk
             res = field.solve([0], [1.1], lam)
         finally:
             monkeypatch.setattr(homotopy.np.linalg, "inv", real_inv)
-            homotopy.ExactPath.refresh = 64
         assert len(calls) > fail_at and not backend.exact_done
         assert res.status == "solved", res.message
         assert_matches_reference(field.problem([0], [1.1], lam), res.u)
@@ -610,9 +609,8 @@ def test_a_path_end_refactors_when_the_column_cache_is_full(monkeypatch):
     """The column cache bounds the kept columns' memory: a certified path end whose border
     would not fit in it any more refactors, as a solve would have (found in review: only the
     border's width was checked, and the cache grew past max_columns)."""
-    from lqh.solvers import local
-    monkeypatch.setattr(local._Base, "max_columns", 40)
     field, backend, lam = _exact_path_field()
+    backend.max_columns = 40
     field.solve([0], [1.0], lam)
     for k in range(1, 9):
         res = field.solve([0], [1.0 + 0.04 * k], lam)

@@ -61,18 +61,11 @@ class PathAborted(Exception):
 class ExactPath:
     """State of one exact-homotopy run (see the module docstring)."""
 
-    #: events one warm solve may follow before it hands over to the batched path
-    max_events = 600
-    #: events between fresh inverses of the Schur block (against drift of the updates)
-    refresh = 64
-    #: support rows are watched when, at the current rate, they reach zero within this many paths left
-    reach = 4.0
-    #: columns computed ahead, for the next events predicted to need one (a batch of
-    #: triangular solves costs ~0.18 ms a column at 2k vertices, a single one 0.32)
-    prefetch = 8
-
     def __init__(self, bk, prob, warm, nzC):
         self.bk, self.prob = bk, prob
+        st = bk.settings                         # the path_* settings (LocalSettings documents them)
+        self.max_events, self.refresh = st.path_max_events, st.path_refresh
+        self.reach, self.prefetch = st.path_reach, st.path_prefetch
         Q, base = bk._Q, bk._base
         self.Q, self.base = Q, base
         S, s, x, p0, lam0 = warm[:5]

@@ -71,6 +71,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+from dataclasses import replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -81,6 +82,7 @@ from lqh.solvers.kernels import K
 from lqh.solvers.base import CholeskyFactor, Outcome, factor_spd
 from lqh.solvers.homotopy import ExactPath, PathAborted
 from lqh.solvers import interior
+from lqh.solvers.settings import LocalSettings
 
 # Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh.
 # Measured on the unit sphere (docs/method.md §2 data: lam 4.7e4, p 0.3 gives a
@@ -247,59 +249,18 @@ class LocalBackend:
     name = "local"
     should_stop = None          # optional callable: True means stop (raises lqh.errors.Cancelled)
 
-    def __init__(self, max_iter=600, pdas_iter=40, flip_c=np.inf, guess_shrink=0.85, margin=3,
-                 max_border=200, warm_iter=5, fs_iter=30000, fs_seconds=60.0):
-        self.max_iter = max_iter
-        self.pdas_iter = pdas_iter
-        self.flip_c = flip_c
-        self.guess_shrink = guess_shrink
-        # Feature-sign search lowers the energy at every step and so terminates:
-        # once in it, a run may go past max_iter, up to fs_iter iterations and
-        # fs_seconds of wall time (the whole-mesh fallback's own limit). On
-        # camelhead in the paper discretization a support of 8,511 vertices
-        # grown from a 763-vertex guess needs 947 iterations (8.7 s).
-        self.fs_iter = fs_iter
-        self.fs_seconds = fs_seconds
-        # After partial_after PDAS iterations without convergence, each iteration applies only
-        # the larger `partial` share of its changes (entering by violation, leaving by |x| Q_ii /
-        # lam w_i). Cold solves, 1k-16k supports: 640k icosphere 66 -> 46 ms, a 4.4k support
-        # 1.4 -> 0.75 s, horse 6.5k 3.4 -> 1.6 s, 10.8k 12.3 -> 6.2 s; ~1k supports that converge
-        # in a few iterations are unchanged (horse 14k: 13.4 -> 14.2 s).
-        self.partial = 0.5
-        self.partial_after = 4
-        self.margin = margin          # rings of Q's pattern around the support in a window
-        self.max_border = max_border  # changed vertices a base factor serves before a refactor
-        self.warm_iter = warm_iter    # PDAS iterations per continuation step
-        self.path_iter = 150          # iterations a warm solve spends on the path before the full method
-        # Largest relative change of (p, lam) a warm solve follows the path for; beyond it a
-        # cold solve is faster (10k icosphere, 1k support: lam x1.1 warm 8 ms against cold 27,
-        # x1.2 38 against 38, x1.5 111 against 25; a 5.5k support: x1.05 0.86 s against 1.5 s,
-        # x1.2 2.9 s against 0.9 s). It was 100% in lam and 50% in p.
-        self.warm_limit = 0.15
-        # Batch size at or below which a warm solve follows the rest of its path exactly, one
-        # event at a time (homotopy.py); None: never. Small batches mean tightly coupled events
-        # (a horse leg's rim: batches of 1-8, 20 continuation steps for a 2% drag; a blob's stay
-        # at 14-120 in 1-6 steps, where batches are the cheaper way).
-        self.exact_batch = 8
-        self.exact_probe = 8
-        # A probe whose batches fell back to the exact path doubles the interval to the next one
-        # (up to max_probe); one that ran in batches resets it. On the horse's leg every probe
-        # fails and costs ~2x an exact step.
-        self.max_probe = 64
+    def __init__(self, settings=None, **overrides):
+        """``settings``: a :class:`~lqh.solvers.settings.LocalSettings` (its defaults when None);
+        ``overrides``: settings by name, e.g. ``LocalBackend(max_iter=1)``."""
+        base = settings if settings is not None else LocalSettings()
+        self.settings = replace(base, **overrides)     # a copy: the caller's object stays as it was
         self._reset_probe()
-        #: an exact path's end is certified with the values the path carries when they pass
-        #: KKT <= end_margin * tol (no solve); False: always a fresh bordered solve
-        self.certify_path_end = True
-        self.end_margin = 0.05
         self._exact_streak = 0
         self._ep = None               # the last exact path, when the next may go on from its end
         self.exact_events = 0         # events the last warm solve followed exactly
         self.exact_done = False       # ... and whether it reached the end that way
         self.exact_final_iterations = None   # iterations of its certification (1: it landed on the optimum)
-        self._batch = 32              # events per continuation step (adapted, kept across solves)
-        #: a base factor built during a warm solve is a Cholesky factor (faster solves, dearer
-        #: build: it serves the next steps' border columns); False: SuperLU everywhere
-        self.warm_cholesky = True
+        self._batch = self.settings.batch_start   # events per continuation step (adapted, kept across solves)
         self._in_warm = False
         self.path_steps = 0           # continuation steps of the last warm solve (0 when cold)
         self._Q = None
@@ -322,12 +283,12 @@ class LocalBackend:
             self._win = None
             self._warm = None
             self._ep = None
-            self._batch = 32          # a new region: its events' coupling is not known yet
+            self._batch = self.settings.batch_start   # a new region: its events' coupling is not known yet
 
     def _reset_probe(self):
         """The probe of batches back to its first interval, at every cold solve (new handles or
         fixed vertices always solve cold): a drag elsewhere says nothing about the events here."""
-        self._probe_every, self._exact_streak, self._probing = self.exact_probe, 0, False
+        self._probe_every, self._exact_streak, self._probing = self.settings.exact_probe, 0, False
 
     def _window(self, S, nzC):
         """The current window if it still holds ``S`` and the non-zero constraints, else a new one."""
@@ -339,7 +300,7 @@ class LocalBackend:
 
     def _new_window(self, seeds):
         """The window of ``seeds`` (``margin`` rings of Q's pattern around them); the caller keeps it."""
-        return _Window(self._Q, _dilate(self._Q, seeds, self.margin, self._pm), self._is_free, self._wvec, self._pm)
+        return _Window(self._Q, _dilate(self._Q, seeds, self.settings.margin, self._pm), self._is_free, self._wvec, self._pm)
 
     def _solve_S(self, S, rhs):
         """``Q_SS x = rhs`` through the cached base factor; refactors when S has moved too far.
@@ -348,11 +309,12 @@ class LocalBackend:
         """
         base = self._base
         if base is not None:
-            x = base.solve(self._Q, S, rhs, self.max_border)
+            x = base.solve(self._Q, S, rhs, self.settings.max_border)
             if x is not None:
                 return x, False, base.last_bordered
-        self._base = base = _Base(self._Q, S, self._pm, many_solves=self._in_warm and self.warm_cholesky)
-        return base.solve(self._Q, S, rhs, self.max_border), True, False
+        self._base = base = _Base(self._Q, S, self._pm, many_solves=self._in_warm and self.settings.warm_cholesky,
+                                     settings=self.settings)
+        return base.solve(self._Q, S, rhs, self.settings.max_border), True, False
 
     # ----- first guess ------------------------------------------------------------
     def _guess(self, prob):
@@ -362,7 +324,7 @@ class LocalBackend:
         handles = prob.C[nz]
         if E is None or V is None or handles.size == 0:
             return _EMPTY, np.zeros(0)
-        r = self.guess_shrink * support_radius(E, handles, np.abs(prob.p[nz]), prob.lam)
+        r = self.settings.guess_shrink * support_radius(E, handles, np.abs(prob.p[nz]), prob.lam)
         if not np.any(r > 0):
             return _EMPTY, np.zeros(0)
         sign = np.sign(prob.p[nz])
@@ -411,7 +373,7 @@ class LocalBackend:
             p0, lam0 = warm[3], warm[4]
             scale = max(float(np.abs(p0).max(initial=0.0)), float(np.abs(p).max(initial=0.0)), 1e-300)
             change = float(np.abs(p - p0).max(initial=0.0)) / scale + abs(lam - lam0) / min(lam, lam0)
-            if np.any(np.sign(p0) * np.sign(p) < 0) or change > self.warm_limit:
+            if np.any(np.sign(p0) * np.sign(p) < 0) or change > self.settings.warm_limit:
                 # a handle changed sign, or a large jump: the path would be long, and the
                 # scaling-law guess is the better start
                 warm = None
@@ -430,7 +392,7 @@ class LocalBackend:
                 else:
                     S, s = big.S, big.s
             if r is None:
-                r = self._run(prob, S, s, p, lam, nzC, self.max_iter, safe_ok=True, certify=True)
+                r = self._run(prob, S, s, p, lam, nzC, self.settings.max_iter, safe_ok=True, certify=True)
         else:
             self._in_warm = True
             try:
@@ -486,16 +448,16 @@ class LocalBackend:
         pred = None
         r = None
         exact_tried = False
-        while it < self.path_iter:
-            if (pred is None and not exact_tried and self.exact_batch is not None
-                    and self._batch <= self.exact_batch
+        while it < self.settings.path_iter:
+            if (pred is None and not exact_tried and self.settings.exact_batch is not None
+                    and self._batch <= self.settings.exact_batch
                     and self._base is not None and self._base.keep_z):
                 # the events are tightly coupled here (batches settle only a few at a time):
                 # follow the rest of the path exactly, one event at a time
                 exact_tried = True
                 if self._probing:                    # the probe's batches did not hold: back off
                     self._probing = False
-                    self._probe_every = min(2 * self._probe_every, self.max_probe)
+                    self._probe_every = min(2 * self._probe_every, self.settings.max_probe)
                 start = (S, s, x, p0 + t * dp, lam0 + t * dlam)
                 ep, self._ep = self._ep, None
                 try:
@@ -522,19 +484,19 @@ class LocalBackend:
                 if self._exact_streak >= self._probe_every:
                     self._exact_streak = 0
                     self._probing = True
-                    self._batch = 2 * self.exact_batch + 1
-                r = self._certify_as_is(prob, S, s, ep.end_values(), nzC) if self.certify_path_end else None
+                    self._batch = 2 * self.settings.exact_batch + 1
+                r = self._certify_as_is(prob, S, s, ep.end_values(), nzC) if self.settings.certify_path_end else None
                 refactored = False
-                if r is not None and not self._base.serves(ep.nj, self.max_border):
+                if r is not None and not self._base.serves(ep.nj, self.settings.max_border):
                     # no solve went through the base, so nothing refactored it: the border has
                     # grown past what a solve would allow (its width, which the next path's every
                     # event pays for, or the column cache's room); a fresh base at the end point,
                     # as the solve would have made
-                    self._base = _Base(self._Q, S, self._pm, many_solves=self.warm_cholesky)
+                    self._base = _Base(self._Q, S, self._pm, many_solves=self.settings.warm_cholesky, settings=self.settings)
                     r.nfact += 1
                     refactored = True
                 if r is None:
-                    r = self._run(prob, S, s, p1, lam1, nzC, self.max_iter, safe_ok=True, certify=True)
+                    r = self._run(prob, S, s, p1, lam1, nzC, self.settings.max_iter, safe_ok=True, certify=True)
                 self.exact_final_iterations = r.it
                 if r.status == "solved" and r.it == 1 and not refactored:
                     self._ep = ep                    # it landed: the next path can start from it
@@ -556,12 +518,12 @@ class LocalBackend:
             pt, lt = p0 + (t + tau * (1 - t)) * dp, lam0 + (t + tau * (1 - t)) * dlam
             tt = 1.0 if tau == 1.0 else t + tau * (1 - t)
             r = self._run(prob, S2, s2, p1 if tt == 1.0 else pt, lam1 if tt == 1.0 else lt, nzC,
-                          self.warm_iter, safe_ok=False, certify=tt == 1.0)
+                          self.settings.warm_iter, safe_ok=False, certify=tt == 1.0)
             it, nfact = it + r.it, nfact + r.nfact
             self.path_steps += 1
             if r.converged:
                 if r.it <= 2:
-                    self._batch = min(self._batch * 1.5, 4096)
+                    self._batch = min(self._batch * self.settings.batch_growth, self.settings.max_batch)
                 if tt == 1.0:
                     break
                 t, S, s, x = tt, r.S, r.s, r.x
@@ -572,10 +534,10 @@ class LocalBackend:
                     break                        # even single events do not settle: give up the path
                 self._batch = taken // 2
         if self._probing and r is not None and r.converged and tt == 1.0:
-            self._probing, self._probe_every = False, self.exact_probe   # the batches held
+            self._probing, self._probe_every = False, self.settings.exact_probe   # the batches held
         if r is None or not (r.converged and tt == 1.0):
             # the path stalled or is too long: the full method from the last optimum reached
-            r = self._run(prob, S, s, p1, lam1, nzC, self.max_iter, safe_ok=True, certify=True)
+            r = self._run(prob, S, s, p1, lam1, nzC, self.settings.max_iter, safe_ok=True, certify=True)
             it, nfact = it + r.it, nfact + r.nfact
         r.it, r.nfact = it, nfact
         return r
@@ -622,7 +584,7 @@ class LocalBackend:
         res = _RunResult(S, s)
         last_changes = np.inf
         t_start = time.perf_counter()
-        while it < max_iter or (safe and it < self.fs_iter and time.perf_counter() - t_start < self.fs_seconds):
+        while it < max_iter or (safe and it < self.settings.fs_iter and time.perf_counter() - t_start < self.settings.fs_seconds):
             if self.should_stop is not None and self.should_stop():
                 from lqh.errors import Cancelled
                 raise Cancelled("the solve was superseded by a newer request")
@@ -698,15 +660,15 @@ class LocalBackend:
             if not safe:
                 keep = ~wrong
                 flip = np.zeros(len(S), dtype=bool)
-                if np.isfinite(self.flip_c):
+                if np.isfinite(self.settings.flip_c):
                     diag = win.diag[Sl]
-                    flip = wrong & (np.abs(x) > self.flip_c * lw[Sl] / diag)
+                    flip = wrong & (np.abs(x) > self.settings.flip_c * lw[Sl] / diag)
                     keep |= flip
-                if self.partial and it > self.partial_after and (wrong.sum() + entering.size) > 8:
+                if self.settings.partial and it > self.settings.partial_after and (wrong.sum() + entering.size) > 8:
                     # a long PDAS run (the rim of a biharmonic support is hypersensitive, and
                     # all-at-once updates churn it): apply only the larger changes
                     nch = int(wrong.sum()) + entering.size
-                    m_ch = max(8, int(self.partial * nch))
+                    m_ch = max(8, int(self.settings.partial * nch))
                     diag = win.diag[Sl]
                     sw = np.where(wrong, np.abs(x) * diag / lw[Sl], -1.0)
                     se = viol[entering]
@@ -715,7 +677,7 @@ class LocalBackend:
                     entering = entering[se >= cut]
                 S_new, s_new = K.merge_signed(S, s, keep, flip, win.W[entering], -np.sign(g[entering]))
                 sig = hash((S_new.tobytes(), s_new.tobytes()))
-                if sig in seen or it >= self.pdas_iter:
+                if sig in seen or it >= self.settings.pdas_iter:
                     if not safe_ok:
                         break
                     safe = True                 # cycling: feature-sign search from the best point
@@ -774,7 +736,7 @@ class LocalBackend:
         if wrong.any() or entering.size:
             return None
         kkt = _kkt(2.0 * y, Sl, s, lw, viol)
-        if not kkt <= self.end_margin * tol:
+        if not kkt <= self.settings.end_margin * tol:
             return None
         r = _RunResult(S, s)
         r.x, r.converged, r.status, r.msg, r.it = x, True, "solved", "", 1
@@ -840,6 +802,19 @@ class LocalBackend:
             xt[hit] = 0.0
         keep = xt != 0
         return S[keep], np.sign(xt[keep]), xt[keep], tbest
+
+
+def _setting(name):
+    """``backend.<name>``: the setting ``backend.settings.<name>``, read and written."""
+    return property(lambda self: getattr(self.settings, name),
+                    lambda self, value: setattr(self.settings, name, value),
+                    doc=f"``settings.{name}``; see :class:`~lqh.solvers.settings.LocalSettings`")
+
+
+# each setting is also an attribute of the backend (``backend.max_border = 4``), kept in its settings
+for _name in LocalSettings.names():
+    setattr(LocalBackend, _name, _setting(_name))
+del _name
 
 
 class _SchurLU:
@@ -944,22 +919,11 @@ class _Base:
     triangular solves; the columns ``Q_BB^-1 K`` themselves are not kept.
     """
 
-    max_columns = 800
-    #: New border columns one solve may add before a fresh factor is cheaper: a
-    #: factorisation costs as much as 70-100 single-column triangular solves
-    #: for supports of 60 to 5,000 vertices (measured on icosphere patches: 0.19 ms
-    #: against 1.8 us at 61 vertices, 33 ms against 0.37 ms at 4,921).
-    max_new_columns = 64
-    #: ... for a Cholesky base (a warm solve's), whose columns cost a third as much and whose
-    #: build costs 1.5-3x more (base.CholeskyFactor: 0.054-0.07 ms a column in blocks of 8
-    #: against 11-26 ms a factorisation). At 64, a continuation step that changed 65 vertices of a
-    #: 1k support refactored: on the 640k icosphere a 5% move refactored at each of its three
-    #: steps, 37-50 ms against 6-8.
-    max_new_columns_cholesky = 192
-    #: memory the kept columns Z may take at most (nb x max_columns doubles)
-    max_z_bytes = 160 * 2 ** 20
-
-    def __init__(self, Q, B, pm, many_solves=False):
+    def __init__(self, Q, B, pm, many_solves=False, settings=None):
+        st = settings if settings is not None else LocalSettings()
+        # the column cache's bounds (LocalSettings documents them)
+        self.max_columns, self.max_z_bytes = st.max_columns, st.max_z_bytes
+        self.max_new_columns, self.max_new_columns_cholesky = st.max_new_columns, st.max_new_columns_cholesky
         self.B = B
         self.nb = len(B)
         A, _ = principal_submatrix(Q, B, pm)

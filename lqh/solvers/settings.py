@@ -1,0 +1,157 @@
+"""The local solver's tuning, in one place: :class:`LocalSettings`.
+
+Every number the exact local solver (:mod:`lqh.solvers.local`) and its exact
+path (:mod:`lqh.solvers.homotopy`) use to decide how to spend their work is a
+field here, with its default and what it controls. None of them changes what
+a solve certifies (the KKT certificate decides that, see docs/method.md):
+they trade the cost of one solve against another's.
+
+>>> from lqh.solvers.settings import LocalSettings
+>>> s = LocalSettings(max_border=100)
+>>> s.max_border, s.margin
+(100, 3)
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+__all__ = ["LocalSettings"]
+
+
+@dataclass
+class LocalSettings:
+    """Tuning of :class:`lqh.solvers.local.LocalBackend`, with documented defaults.
+
+    Iteration budgets (all counted in iterations, never in seconds: the same
+    input gives the same field and status on an idle and on a loaded machine)
+    -------------------------------------------------------------------------
+    max_iter : int, 600
+        PDAS iterations of one run (a cold solve, or the full method after a warm
+        path). Past it only feature-sign search goes on.
+    pdas_iter : int, 40
+        PDAS iterations before a run that has not converged switches to feature-sign
+        search (which lowers the energy at every step, so terminates).
+    fs_iter : int, 30000
+        Total iterations a run may reach once in feature-sign search, past ``max_iter``.
+    fs_seconds : float, 60.0
+        Wall time feature-sign search may take before the run gives up.
+
+    PDAS steps
+    ----------
+    flip_c : float, inf
+        A wrong-signed support vertex flips its sign (instead of leaving) when
+        ``|u_i| > flip_c * lam w_i / Q_ii``; inf: it always leaves.
+    partial : float, 0.5
+        After ``partial_after`` iterations, each PDAS iteration applies only this
+        share of its changes (the larger ones). 0: all at once.
+    partial_after : int, 4
+        PDAS iterations at full steps before ``partial`` applies. Cold solves, 1k-16k
+        supports: the partial steps halve the time where the rim of a biharmonic
+        support churns; supports that converge in a few iterations are unchanged.
+
+    First guess, windows and factorisations
+    ---------------------------------------
+    guess_shrink : float, 0.85
+        The cold guess is the scaling-law disk shrunk by this factor, so that it
+        under-shoots (entering vertices cost less than leaving ones).
+    margin : int, 3
+        Rings of Q's pattern around the support in a window.
+    max_border : int, 200
+        Changed vertices (added plus dropped) a base factor serves through the
+        bordered system before a fresh factor.
+    max_columns : int, 800
+        Border columns a base factor caches (its Schur entries, and the columns
+        ``Q_BB^-1 K`` while they fit in ``max_z_bytes``).
+    max_new_columns : int, 64
+        New border columns one solve may add to a SuperLU base before a fresh factor
+        is cheaper (a factorisation costs as much as 70-100 single-column solves).
+    max_new_columns_cholesky : int, 192
+        The same for a Cholesky base (a warm solve's): its columns cost a third as
+        much, its build 1.5-3 times more.
+    max_z_bytes : int, 160 MiB
+        Memory the kept columns ``Q_BB^-1 K`` may take (``nb * max_columns`` doubles);
+        beyond it they are not kept and the exact path is not used.
+    warm_cholesky : bool, True
+        A base built during a warm solve is a Cholesky factor (faster solves, dearer
+        build: it serves the next steps' border columns); False: SuperLU everywhere.
+
+    Warm solves (the path from the previous optimum)
+    ------------------------------------------------
+    warm_limit : float, 0.15
+        Largest relative change of ``(p, lam)`` a warm solve follows the path for;
+        beyond it (or when a handle changes sign) the solve is cold.
+    warm_iter : int, 5
+        PDAS iterations of one continuation step's corrector.
+    path_iter : int, 150
+        Iterations a warm solve spends on the path before the full method takes over.
+    batch_start : int, 32
+        Events per continuation step at a new constraint set; the size then adapts
+        (halved when a corrector does not settle, grown when it settles at once).
+    batch_growth : float, 1.5
+        Factor the batch grows by after a corrector that settled in at most two iterations.
+    max_batch : int, 4096
+        Largest batch.
+    exact_batch : int or None, 8
+        Batch size at or below which a warm solve follows the rest of its path exactly,
+        one event at a time (:mod:`lqh.solvers.homotopy`); None: never.
+    exact_probe : int, 8
+        Exact warm solves in a row before one tries batches again (a probe).
+    max_probe : int, 64
+        A probe whose batches fell back to the exact path doubles the interval to the
+        next probe, up to this; one whose batches held resets it to ``exact_probe``.
+    certify_path_end : bool, True
+        An exact path's end is certified with the values the path carries when they
+        pass ``KKT <= end_margin * tol`` (no solve); False: always a fresh solve.
+    end_margin : float, 0.05
+        See ``certify_path_end``.
+
+    Exact path (:class:`lqh.solvers.homotopy.ExactPath`)
+    ----------------------------------------------------
+    path_max_events : int, 600
+        Events one warm solve may follow exactly before it hands over to the batched path.
+    path_refresh : int, 64
+        Events between fresh inverses of the Schur block (against drift of the updates).
+    path_reach : float, 4.0
+        Support rows are watched when, at the current rate, they reach zero within this
+        many paths left.
+    path_prefetch : int, 8
+        Border columns computed ahead, for the next events predicted to need one.
+    """
+
+    max_iter: int = 600
+    pdas_iter: int = 40
+    fs_iter: int = 30000
+    fs_seconds: float = 60.0
+    flip_c: float = np.inf
+    partial: float = 0.5
+    partial_after: int = 4
+    guess_shrink: float = 0.85
+    margin: int = 3
+    max_border: int = 200
+    max_columns: int = 800
+    max_new_columns: int = 64
+    max_new_columns_cholesky: int = 192
+    max_z_bytes: int = 160 * 2 ** 20
+    warm_cholesky: bool = True
+    warm_limit: float = 0.15
+    warm_iter: int = 5
+    path_iter: int = 150
+    batch_start: int = 32
+    batch_growth: float = 1.5
+    max_batch: int = 4096
+    exact_batch: int = 8
+    exact_probe: int = 8
+    max_probe: int = 64
+    certify_path_end: bool = True
+    end_margin: float = 0.05
+    path_max_events: int = 600
+    path_refresh: int = 64
+    path_reach: float = 4.0
+    path_prefetch: int = 8
+
+    @classmethod
+    def names(cls):
+        """The settings' names, in their documented order."""
+        return tuple(f.name for f in fields(cls))
