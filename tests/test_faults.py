@@ -2,9 +2,10 @@
 silent wrong field and never a raw traceback.
 
 The faults: the local backend does not converge, returns a field it calls solved but is not,
-raises (SuperLU's "Factor is exactly singular"); every SuperLU factorisation raises; OSQP's time
-limit is reached; the group solver's Newton system is singular or runs out of steps. Every
-"solved" result is re-checked here with the whole-mesh KKT residual.
+raises (SuperLU's "Factor is exactly singular"); every SuperLU factorisation raises; OSQP's
+iteration budget is spent (its sharing between retries: tests/test_budgets.py); the group
+solver's Newton system is singular or runs out of steps. Every "solved" result is re-checked
+here with the whole-mesh KKT residual.
 """
 import json
 
@@ -129,17 +130,17 @@ def test_non_finite_field_is_failed_not_solved(mesh, monkeypatch):
     assert np.all(np.isfinite(res.u))
 
 
-def test_osqp_time_limit_reached_is_reported(mesh, monkeypatch):
-    """The fallback's time limit is hit: the answer is whatever OSQP had, checked, never 'solved' unchecked."""
+def test_osqp_iteration_budget_reached_is_reported(mesh, monkeypatch):
+    """The fallback's iteration budget is spent: the answer is whatever OSQP had, checked, never 'solved' unchecked."""
     V, F = mesh
     field = lqh.LocalizedField(V, F)
-    monkeypatch.setattr(lqh.core.fields, "FALLBACK_TIME_LIMIT", 1e-7)
+    monkeypatch.setattr(lqh.core.fields, "FALLBACK_MAX_ITER", 1)
     field._backends["local"] = LocalBackend(max_iter=1, pdas_iter=1, fs_iter=1)
     res = field.solve([0], [1.0], LAM)
     assert res.status in ("solved_fallback", "inaccurate", "failed")
     assert certified(field, res) == res.ok
     # the same on the OSQP backend chosen directly: no fallback, an honest status
-    field._backends["osqp"] = OSQPBackend(time_limit=1e-7)
+    field._backends["osqp"] = OSQPBackend(max_iter=1)
     res = field.solve([0], [1.0], LAM, solver="osqp")
     assert res.status in ("solved", "inaccurate", "failed")
     assert certified(field, res) == res.ok
@@ -272,39 +273,6 @@ def test_cli_global_singular_exits_2(sphere_file, capsys, monkeypatch):
     code = cli.main(["field", str(sphere_file), "--handles", "0", "5", "--values", "1", "0", "--global"])
     cap = capsys.readouterr()
     assert code == 2 and cap.err.startswith("lqh: error: the biharmonic system") and cap.err.count("\n") == 1
-
-
-def test_osqp_time_limit_is_for_the_whole_solve(mesh, monkeypatch):
-    """Found running `lqh deform` on armadillo: a 60 s fallback took 3 minutes, its limit given in full
-    to each of up to three attempts. The attempts share it now (time simulated: 40 s an attempt)."""
-    from types import SimpleNamespace
-    from lqh.solvers import osqp_backend
-    V, F = mesh
-    field = lqh.LocalizedField(V, F)
-    prob = field.problem([0], [1.0], LAM)
-    calls = []
-
-    class FakeOSQP:                              # never certified: u = 0 off the handle
-        def solve(self, raise_error=False):
-            calls.append("solve")
-            k = len(prob.free)
-            return SimpleNamespace(x=np.zeros(2 * k), y=np.zeros(2 * k), info=SimpleNamespace(iter=1))
-
-        def update_settings(self, **kw):
-            calls.append(kw)
-
-    monkeypatch.setattr(osqp_backend, "refine_support", lambda prob, u: (u, None))
-    clock = iter(np.arange(0.0, 1000.0, 40.0))
-    monkeypatch.setattr(osqp_backend, "time", SimpleNamespace(perf_counter=lambda: float(next(clock))),
-                        raising=False)
-    backend = OSQPBackend(time_limit=60.0)
-    monkeypatch.setattr(backend, "_setup", lambda p, q: setattr(backend, "_solver", FakeOSQP())
-                        or setattr(backend, "_key", p.key) or setattr(backend, "_c_op", p.Q[p.free][:, p.C]))
-    out = backend.solve(prob)
-    assert out.status == "inaccurate"
-    assert calls.count("solve") == 2                      # 40 s, then the 20 s left, then no more
-    limits = [kw["time_limit"] for kw in calls if isinstance(kw, dict) and "time_limit" in kw]
-    assert limits == [20.0, 60.0]                         # the rest for the second, then restored
 
 
 def test_an_uncertified_local_field_is_kept_when_the_fallback_does_worse(mesh, monkeypatch):

@@ -35,8 +35,10 @@ from lqh.core.mesh import validate_mesh
 from lqh.solvers import BACKENDS, make_backend
 from lqh.solvers.base import Problem, splu_spd
 
-#: Seconds the whole-mesh OSQP fallback may take before it reports what it has.
-FALLBACK_TIME_LIMIT = 60.0
+#: OSQP iterations the whole-mesh fallback may take, its tightened-tolerance retries included,
+#: before it reports what it has. An iteration budget, not a time limit: the same problem gets the
+#: same answer on an idle and on a loaded machine.
+FALLBACK_MAX_ITER = 20_000
 
 #: A backend's own KKT residual above ``CONFIRM_BELOW * tol`` is re-measured on the whole mesh.
 #: The largest disagreement seen between a backend's measure and the whole mesh's is a third
@@ -248,15 +250,14 @@ class LocalizedField:
         if status != "solved" and name in ("auto", "local"):
             if "osqp_fallback" not in self._backends:
                 from lqh.solvers.osqp_backend import OSQPBackend
-                self._backends["osqp_fallback"] = OSQPBackend(time_limit=FALLBACK_TIME_LIMIT)   # never hang
+                self._backends["osqp_fallback"] = OSQPBackend(max_iter=FALLBACK_MAX_ITER)   # never hang
             fb = self._guarded(self._backends["osqp_fallback"], prob)
             if fb.status == "solved" and not self._residual(prob, fb) <= prob.tol:
                 fb.status = "inaccurate"
                 fb.message = f"KKT residual {fb.kkt:.1e} above tol {prob.tol:.0e}"
-            if (fb.status != "solved" and getattr(out, "kkt", None) is not None
-                    and self._residual(prob, out) < self._residual(prob, fb)):
-                # neither is certified, and the fallback is further from the optimum: keep the
-                # better field (armadillo: local 1.5e-5 against OSQP's 1.1e+6 after its time limit)
+            if fb.status != "solved" and self._worse(prob, fb, out):
+                # neither is certified, and the fallback is no nearer the optimum: keep the local
+                # field (armadillo: local 1.5e-5 against OSQP's 1.1e+6 at the end of its budget)
                 used = (f"{used} (uncertified: {out.message}; the osqp fallback did worse, "
                         f"KKT residual {fb.kkt:.1e})")
                 status = out.status
@@ -298,6 +299,16 @@ class LocalizedField:
             return Outcome(u, out.iterations, "failed",
                            f"{getattr(backend, 'name', 'solver')} returned a non-finite field")
         return out
+
+    @classmethod
+    def _worse(cls, prob, fb, out):
+        """True unless the fallback's field ``fb`` has a lower whole-mesh KKT residual than the
+        local field ``out`` (a "failed" outcome holds no field: its residual counts as infinite)."""
+        if fb.status == "failed":
+            return out.status != "failed"
+        if out.status == "failed":
+            return False
+        return not cls._residual(prob, fb) < cls._residual(prob, out)
 
     @staticmethod
     def _residual(prob, out):

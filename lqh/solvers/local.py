@@ -70,7 +70,6 @@ in one-shot processes: :mod:`lqh.solvers.kernels`.
 from __future__ import annotations
 
 import contextlib
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -583,8 +582,7 @@ class LocalBackend:
         win = None
         res = _RunResult(S, s)
         last_changes = np.inf
-        t_start = time.perf_counter()
-        while it < max_iter or (safe and it < self.settings.fs_iter and time.perf_counter() - t_start < self.settings.fs_seconds):
+        while it < max_iter or (safe and it < self.settings.fs_iter):
             if self.should_stop is not None and self.should_stop():
                 from lqh.errors import Cancelled
                 raise Cancelled("the solve was superseded by a newer request")

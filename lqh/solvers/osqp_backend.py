@@ -17,10 +17,14 @@ tolerances on ill-conditioned biharmonic systems), the support OSQP found is
 corrected by a few KKT-driven exact re-solves on the support
 (:func:`~lqh.solvers.base.refine_support`), the same "equivalent step" as
 polishing; only if that fails too is the tolerance tightened and OSQP re-run.
+
+The work is bounded by iterations only, never by wall time: ``max_iter`` is
+the budget of one solve, its tightened-tolerance attempts included, so the
+same problem gets the same answer on an idle and on a loaded machine. (OSQP's
+step-size adaptation is by iteration count too: ``adaptive_rho_interval`` is
+fixed, not derived from timings.)
 """
 from __future__ import annotations
-
-import time
 
 import numpy as np
 import scipy.sparse as sp
@@ -28,16 +32,19 @@ import scipy.sparse as sp
 from lqh.core.energy import kkt_residual
 from lqh.solvers.base import Outcome, refine_support
 
-_SETTINGS = dict(polishing=True, warm_starting=True, verbose=False, max_iter=50_000,
-                 polish_refine_iter=10, adaptive_rho=True)
+_SETTINGS = dict(polishing=True, warm_starting=True, verbose=False, polish_refine_iter=10,
+                 adaptive_rho=True, adaptive_rho_interval=50)    # time_limit: OSQP's default, 1e10 s
+
+#: OSQP iterations one solve may take, its attempts together (the direct backend's default).
+MAX_ITER = 150_000
 
 
 class OSQPBackend:
     name = "osqp"
 
-    def __init__(self, eps=1e-5, time_limit=0.0):
+    def __init__(self, eps=1e-5, max_iter=MAX_ITER):
         self.eps = eps
-        self.time_limit = time_limit
+        self.max_iter = int(max_iter)
         self._key = None
         self._solver = None
         self._c_op = None
@@ -53,8 +60,7 @@ class OSQPBackend:
         lo = np.concatenate([np.full(k, -np.inf), np.zeros(k)])
         hi = np.concatenate([np.zeros(k), np.full(k, np.inf)])
         s = osqp.OSQP()
-        s.setup(P, q, A, lo, hi, eps_abs=self.eps, eps_rel=self.eps,
-                time_limit=self.time_limit if self.time_limit > 0 else 1e10, **_SETTINGS)
+        s.setup(P, q, A, lo, hi, eps_abs=self.eps, eps_rel=self.eps, max_iter=self.max_iter, **_SETTINGS)
         self._solver, self._key = s, prob.key
         self._c_op = prob.Q[free][:, prob.C]
         self._eps_now = self.eps
@@ -76,7 +82,7 @@ class OSQPBackend:
             self._solver.update(q=q)
         iters, status, res = 0, "failed", np.inf
         eps = self.eps
-        t_start = time.perf_counter()
+        retried = False
         for _attempt in range(3):
             r = self._solver.solve(raise_error=False)
             iters += int(r.info.iter)
@@ -96,20 +102,14 @@ class OSQPBackend:
                 break
             status = "inaccurate"
             eps *= 1e-2
-            if eps < 1e-13:
+            # the budget is for the whole solve, every attempt included (three attempts of a
+            # full budget each made a fallback take three times its limit on armadillo)
+            left = self.max_iter - iters
+            if eps < 1e-13 or left <= 0:
                 break
-            if self.time_limit > 0:
-                # the limit is for the whole solve, every attempt included (three attempts of the
-                # full limit each made a 60 s fallback take 3 minutes on armadillo)
-                left = self.time_limit - (time.perf_counter() - t_start)
-                if left <= 0.0:
-                    break
-                self._solver.update_settings(eps_abs=eps, eps_rel=eps, time_limit=left)
-            else:
-                self._solver.update_settings(eps_abs=eps, eps_rel=eps)
-        if eps != self.eps:
-            self._solver.update_settings(eps_abs=self.eps, eps_rel=self.eps)
-        if self.time_limit > 0:
-            self._solver.update_settings(time_limit=self.time_limit)
+            self._solver.update_settings(eps_abs=eps, eps_rel=eps, max_iter=left)
+            retried = True
+        if retried:
+            self._solver.update_settings(eps_abs=self.eps, eps_rel=self.eps, max_iter=self.max_iter)
         msg = "" if status == "solved" else f"OSQP reached KKT residual {res:.2e} > tol {prob.tol:.1e}"
         return Outcome(u, iters, status, msg)

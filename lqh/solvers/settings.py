@@ -33,10 +33,11 @@ class LocalSettings:
     pdas_iter : int, 40
         PDAS iterations before a run that has not converged switches to feature-sign
         search (which lowers the energy at every step, so terminates).
-    fs_iter : int, 30000
+    fs_iter : int, 5000
         Total iterations a run may reach once in feature-sign search, past ``max_iter``.
-    fs_seconds : float, 60.0
-        Wall time feature-sign search may take before the run gives up.
+        The longest run seen needs 947 (camelhead, paper discretization: a support of
+        8,511 vertices grown from a 763-vertex guess); past the budget the run reports
+        "inaccurate" and the caller falls back to whole-mesh OSQP.
 
     PDAS steps
     ----------
@@ -122,8 +123,7 @@ class LocalSettings:
 
     max_iter: int = 600
     pdas_iter: int = 40
-    fs_iter: int = 30000
-    fs_seconds: float = 60.0
+    fs_iter: int = 5000
     flip_c: float = np.inf
     partial: float = 0.5
     partial_after: int = 4
