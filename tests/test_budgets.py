@@ -53,27 +53,35 @@ def test_a_slow_clock_changes_nothing_in_a_long_feature_sign_search(sphere, monk
 
 
 def test_a_slow_clock_changes_nothing_in_the_osqp_fallback(sphere, monkeypatch):
-    """The local solver out of budget, so whole-mesh OSQP answers, and retries at tightened
-    tolerances (tol 1e-12): the retries share an iteration budget, which a slow clock does not
-    touch (a time limit shared between them did)."""
+    """The local solver out of budget, so whole-mesh OSQP answers, and its first attempt is spoilt
+    (its iterate moved by 1%), so it retries at a tightened tolerance: the retries share an
+    iteration budget, which a slow clock does not touch (a time limit shared between them did)."""
     V, F = sphere
     attempts = []
     real_setup = OSQPBackend._setup
 
-    def counting_setup(self, prob, q):
+    def spoiling_setup(self, prob, q):
         real_setup(self, prob, q)
         real_solve = self._solver.solve
-        self._solver.solve = lambda **kw: attempts.append(1) or real_solve(**kw)
-    monkeypatch.setattr(OSQPBackend, "_setup", counting_setup)
+
+        def solve(**kw):
+            r = real_solve(**kw)
+            attempts.append(r.info.iter)
+            if len(attempts) % 2 == 1:                # the first attempt of each of the two runs
+                r.x[:] *= 1.01
+            return r
+        self._solver.solve = solve
+    monkeypatch.setattr(OSQPBackend, "_setup", spoiling_setup)
 
     def solve():
         field = lqh.LocalizedField(V, F)
         field._backends["local"] = LocalBackend(max_iter=1, pdas_iter=1, fs_iter=1)
-        return field.solve([0, 40], [1.0, -0.5], 3e3, tol=1e-12)
+        return field.solve([0, 40], [1.0, -0.5], 3e4)
     real = solve()
-    assert real.solver.startswith("osqp (fallback") and len(attempts) > 1
+    assert real.status == "solved_fallback" and len(attempts) == 2
     slow_clock(monkeypatch)
     again = solve()
+    assert len(attempts) == 4
     assert outcome(again) == outcome(real)
     np.testing.assert_array_equal(again.u, real.u)
 

@@ -622,14 +622,14 @@ def test_a_path_end_refactors_when_the_column_cache_is_full(monkeypatch):
 
 def test_a_backend_certificate_is_confirmed_on_the_whole_mesh_once_and_only_when_borderline(monkeypatch):
     """A backend's own KKT residual within CONFIRM_BELOW of tol stands; above it, the whole-mesh
-    residual is measured, once per solve (it was measured twice), and decides."""
+    certificate is measured, once per solve (it was measured twice), and decides."""
     import lqh.core.fields as fields
     V, F = lqh.icosphere(3)
     field = lqh.LocalizedField(V, F, solver="local")
     real = field.backend("local")
-    measure = fields.kkt_residual
+    measure = fields.kkt_certificate
     calls = []
-    monkeypatch.setattr(fields, "kkt_residual", lambda *a: calls.append(1) or measure(*a))
+    monkeypatch.setattr(fields, "kkt_certificate", lambda *a: calls.append(1) or measure(*a))
 
     class Claims:
         """The local backend, claiming a residual of ``share * tol``."""
@@ -651,4 +651,4 @@ def test_a_backend_certificate_is_confirmed_on_the_whole_mesh_once_and_only_when
             assert not calls and res.kkt_residual == share * 1e-6 and res.ok
         else:          # measured once; the true residual (far below tol) decides, even against a claim of 3 tol
             assert len(calls) == 1 and res.ok
-            assert res.kkt_residual == measure(prob.Q, prob.w, prob.lam, res.u, prob.free) < 1e-6
+            assert res.kkt_residual == measure(prob.Q, prob.w, prob.lam, res.u, prob.free).residual < 1e-6

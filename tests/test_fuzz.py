@@ -118,6 +118,22 @@ def kkt_rounding_floor(Q, w, lam, u, free):
     return float(floor[free].max(initial=0.0))
 
 
+def within_rounding_floor(Q, w, lam, u, free, tol):
+    """The certificate against the rounding floor (docs/reliability.md), from its definition: at
+    every free vertex the violation is within tol lam w_i + gamma_{k_i+2} (|2Q| |u|)_i, where k_i
+    is the entries of row i and gamma_k = k u / (1 - k u), u = eps / 2."""
+    g = 2.0 * (Q @ u)
+    a = 2.0 * (abs(Q) @ np.abs(u))
+    k = np.diff(Q.indptr) + 2
+    unit = np.finfo(float).eps / 2
+    for i in free:
+        lw = lam * w[i]
+        v = abs(g[i] + lw * np.sign(u[i])) if u[i] != 0 else max(abs(g[i]) - lw, 0.0)
+        if not v <= tol * lw + k[i] * unit / (1 - k[i] * unit) * a[i]:
+            return False
+    return True
+
+
 def solve_or_lqh_error(field, *args, **kw):
     """The solve, or None when it raised one of lqh's own errors (anything else fails the test)."""
     try:
@@ -136,7 +152,11 @@ def check_certified(res, E, V, F, H, vals, lam):
     assert np.array_equal(res.support, np.flatnonzero(res.u))
     if res.ok:
         r = kkt(E.Q, E.w, lam, res.u, free)
-        assert r <= res.tol, f"status {res.status} but the independent KKT residual is {r:.3e}"
+        if res.certified_by_floor:                # the classic residual above tol, within its rounding floor
+            assert r > res.tol and within_rounding_floor(E.Q, E.w, lam, res.u, free, res.tol), \
+                f"status {res.status} by the floor, but not within it (KKT residual {r:.3e})"
+        else:
+            assert r <= res.tol, f"status {res.status} but the independent KKT residual is {r:.3e}"
         assert np.all(np.isfinite(res.u))
 
 

@@ -164,9 +164,10 @@ def test_non_manifold_vertex_is_accepted_and_certified():
 @pytest.mark.parametrize("aspect", [1e-1, 1e-3, 1e-5])
 def test_needle_triangles_are_accepted_and_the_status_is_honest(energy, aspect):
     """Needles pass the zero-area check (2*area/longest^2 >> 1e-12) and are solved. The biharmonic
-    system's condition grows like aspect^-4: certified down to 1:1000 needles, beyond that the
-    status says "inaccurate" (never "solved" with a residual above tol)."""
-    from lqh.core.energy import kkt_residual
+    system's condition grows like aspect^-4: certified to tol down to 1:1000 needles; at 1:10^5
+    the classic residual is above tol, within the rounding floor of the gradient (docs/method.md),
+    so certified at the floor, and says so (never "solved" beyond the floor)."""
+    from lqh.core.energy import kkt_certificate, kkt_residual
     V, F = lqh.grid(6, 6)
     V = V.copy()
     V[:, 1] *= aspect
@@ -174,11 +175,12 @@ def test_needle_triangles_are_accepted_and_the_status_is_honest(energy, aspect):
     res = field.solve([0], [1.0], 10.0)
     prob = field.problem([0], [1.0], 10.0)
     whole = kkt_residual(prob.Q, prob.w, prob.lam, res.u, prob.free)
-    assert res.ok == (whole <= res.tol)
+    assert res.ok == kkt_certificate(prob.Q, prob.w, prob.lam, res.u, prob.free).certifies(res.tol)
+    assert res.certified_by_floor == (res.ok and whole > res.tol)
     if energy == "harmonic" or aspect >= 1e-3:
-        assert res.status == "solved"
+        assert res.status == "solved" and whole <= res.tol
     else:
-        assert res.status == "inaccurate" and "ill-conditioned" in res.solver
+        assert res.status == "solved" and res.certified_by_floor and res.kkt_floor > whole > res.tol
 
 
 def test_handles_covering_the_whole_mesh_or_none():

@@ -4,7 +4,11 @@ Every error a user can fix (a bad file, a bad mesh, a bad argument) prints
 one line, ``lqh: error: ...``, on stderr and exits with status 2. No output
 file is written then, and an existing one is left untouched.
 
-A solve that is not certified (status ``inaccurate``) writes its result,
+A field certified at the rounding floor (its KKT residual above ``--tol``
+only by what double precision's rounding may leave; docs/method.md) is
+``solved`` like any other: ``--json`` says ``certified_by_floor`` and gives
+``kkt_floor`` beside the classic ``kkt_residual``. A solve that is not
+certified (status ``inaccurate``) writes its result,
 prints one ``lqh: warning: ...`` line and exits with status 1; a ``failed``
 solve (the solvers raised or returned no finite field) writes nothing and
 exits with status 1 too. See docs/reliability.md.
@@ -53,7 +57,7 @@ def _add_field(sub):
 
 def cmd_field(args):
     from lqh.core.atomic import check_output_path, save_npy
-    from lqh.core.energy import build_energy
+    from lqh.core.energy import build_energy, kkt_certificate
     from lqh.core.fields import GlobalField, LocalizedField, check_lam
     from lqh.core.mesh import read_mesh
     import time
@@ -72,15 +76,19 @@ def cmd_field(args):
         u = GlobalField(mesh.V, mesh.F, E=E).solve(args.handles, 1.0 if args.values is None else args.values,
                                                    args.fixed, args.fixed_values)
         out.update(lam=None, solver="direct", status="solved", support_size=int(np.count_nonzero(u)),
-                   objective=float(u @ (E.Q @ u)), kkt_residual=None, iterations=1,
-                   solve_seconds=time.perf_counter() - t0)
+                   objective=float(u @ (E.Q @ u)), kkt_residual=None, kkt_floor=None, certified_by_floor=False,
+                   iterations=1, solve_seconds=time.perf_counter() - t0)
     else:
         field = LocalizedField(mesh.V, mesh.F, args.energy, args.discretization, args.solver, E=E)
         res = field.solve(args.handles, args.values, lam, args.fixed, args.fixed_values, tol=args.tol)
         u = res.u
+        floor = res.kkt_floor
+        if floor is None:           # not needed by the certificate; one product with |Q| measures it
+            prob = field.problem(args.handles, args.values, lam, args.fixed, args.fixed_values, tol=args.tol)
+            floor = kkt_certificate(prob.Q, prob.w, prob.lam, u, prob.free).floor
         out.update(lam=lam, solver=res.solver, status=res.status, support_size=int(res.support.size),
-                   objective=res.objective, kkt_residual=res.kkt_residual, iterations=res.iterations,
-                   solve_seconds=res.seconds)
+                   objective=res.objective, kkt_residual=res.kkt_residual, kkt_floor=floor,
+                   certified_by_floor=res.certified_by_floor, iterations=res.iterations, solve_seconds=res.seconds)
     failed = out["status"] == "failed"
     if args.output and not failed:          # a failed solve has no field to write
         save_npy(args.output, u.astype(np.float64))
@@ -89,6 +97,8 @@ def cmd_field(args):
     else:
         lam_txt = "" if args.glob else f" lam={lam:g}"
         kkt = "" if out["kkt_residual"] is None else f", KKT residual {out['kkt_residual']:.1e}"
+        if out["certified_by_floor"]:
+            kkt += f" (certified at its rounding floor {out['kkt_floor']:.1e}, tol {args.tol:.0e})"
         print(f"{args.energy} field{lam_txt}: {out['status']} by {out['solver']}, support "
               f"{out['support_size']}/{out['n_vertices']} vertices{kkt}, {out['solve_seconds'] * 1e3:.1f} ms")
     if out["status"] not in ("solved", "solved_fallback"):

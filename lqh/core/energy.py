@@ -212,6 +212,84 @@ def kkt_violation(g, u, lamw):
     return r
 
 
+#: The unit roundoff of double precision, eps / 2.
+UNIT_ROUNDOFF = np.finfo(np.float64).eps / 2
+
+
+def rounding_gamma(k):
+    """``gamma_k = k u / (1 - k u)`` (u the unit roundoff), per entry of ``k``: the bound on the
+    relative error of a sum of ``k`` floating-point products (Higham, *Accuracy and Stability of
+    Numerical Algorithms*, 2nd ed., Lemma 3.1 and eq. 3.5)."""
+    ku = np.asarray(k, dtype=np.float64) * UNIT_ROUNDOFF
+    return ku / (1.0 - ku)
+
+
+def floor_gamma(Q):
+    """Per row of ``Q``, the factor of the KKT rounding floor: ``gamma_{k_i + 2}``, k_i the row's entries.
+
+    ``g_i = 2 (Q u)_i`` sums k_i products, so its computed value errs by up to
+    ``gamma_{k_i} (|2Q| |u|)_i``. One more rounding comes from adding ``lam w_i sign(u_i)``
+    (at most ``u |g_i|``, and ``|g_i| <= (|2Q| |u|)_i``), and one from ``u`` itself: the exact
+    optimum rounded to doubles moves each ``g_i`` by up to ``u (|2Q| |u|)_i``. With
+    ``gamma_{k_i} + 2u <= gamma_{k_i + 2}``, the rounded optimum passes the test of
+    :func:`kkt_certificate` however its gradient is summed. See docs/method.md.
+    """
+    return rounding_gamma(np.diff(Q.indptr) + 2)
+
+
+def floor_operators(Q, E=None):
+    """``(|Q|, floor_gamma(Q))`` for :func:`kkt_certificate`, cached on the :class:`Energy` ``E`` when given."""
+    hit = E._cache.get("floor") if E is not None else None
+    if hit is None or hit[0] is not Q:
+        hit = (Q, abs(Q), floor_gamma(Q))
+        if E is not None:
+            E._cache["floor"] = hit
+    return hit[1], hit[2]
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """The whole-mesh KKT certificate of one field, relative to ``lam w_i`` like the residual.
+
+    residual : the classic relative residual, ``max_i v_i / (lam w_i)`` (``v_i`` the violation).
+    floor : the rounding floor, ``max_i f_i / (lam w_i)`` with ``f_i = gamma_{k_i+2} (|2Q| |u|)_i``:
+        what rounding alone may leave of the residual at this field.
+    beyond_floor : ``max_i max(v_i - f_i, 0) / (lam w_i)``, the residual beyond the floor; at most
+        ``residual``.
+
+    The field is certified to ``tol`` when ``beyond_floor <= tol``: every vertex's violation is
+    within ``tol lam w_i`` plus its rounding floor. That holds whenever ``residual <= tol`` (the
+    classic test); when only the floor makes it hold, ``by_floor(tol)`` says so.
+    """
+
+    residual: float
+    floor: float
+    beyond_floor: float
+
+    def certifies(self, tol):
+        return bool(self.beyond_floor <= tol)       # NaN certifies nothing
+
+    def by_floor(self, tol):
+        return self.certifies(tol) and not self.residual <= tol
+
+
+def kkt_certificate(Q, w, lam, u, free, absQ=None, gamma=None):
+    """The :class:`Certificate` of ``u`` on the whole mesh (one product with ``Q`` and one with ``|Q|``).
+
+    ``absQ`` (``abs(Q)``) and ``gamma`` (:func:`floor_gamma` of Q) may be passed when cached.
+    """
+    if len(free) == 0:
+        return Certificate(0.0, 0.0, 0.0)
+    absQ = abs(Q) if absQ is None else absQ
+    gamma = floor_gamma(Q) if gamma is None else gamma
+    lw = lam * w[free]
+    g, uf = 2.0 * (Q @ u)[free], u[free]
+    v = np.where(uf != 0, np.abs(g + lw * np.sign(uf)), np.maximum(np.abs(g) - lw, 0.0))
+    f = gamma[free] * (2.0 * (absQ @ np.abs(u))[free])
+    return Certificate(float((v / lw).max()), float((f / lw).max()),
+                       float((np.maximum(v - f, 0.0) / lw).max()))
+
+
 def kkt_residual(Q, w, lam, u, free):
     """Relative KKT residual of the whole-mesh problem: max over free vertices.
 

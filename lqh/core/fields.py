@@ -29,7 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lqh.core.energy import DISCRETIZATIONS, ENERGIES, build_energy, check_choice, kkt_residual, objective
+from lqh.core.energy import (DISCRETIZATIONS, ENERGIES, build_energy, check_choice, floor_operators, kkt_certificate,
+                             objective)
 from lqh.errors import InputError, LqhError, SolverError
 from lqh.core.mesh import validate_mesh
 from lqh.solvers import BACKENDS, make_backend
@@ -46,6 +47,12 @@ FALLBACK_MAX_ITER = 20_000
 #: the whole-mesh product run on most exact-path drag steps, whose ends certify at 5e-9 to 5e-8.)
 CONFIRM_BELOW = 0.25
 
+def _above_tol(out, tol):
+    """The message of a field its certificate does not pass."""
+    floor = "" if out.floor is None else f", {out.beyond_floor:.1e} beyond its rounding floor {out.floor:.1e}"
+    return f"KKT residual {out.kkt:.1e} above tol {tol:.0e}{floor}"
+
+
 __all__ = ["FieldResult", "LocalizedField", "GlobalField", "harmonic_field", "biharmonic_field"]
 
 
@@ -58,11 +65,18 @@ class FieldResult:
     u : (n,) float64 field; exactly zero outside the support.
     support : (s,) int64 indices with ``u != 0`` (handles included when their value is non-zero).
     objective : float, the docs/method.md §2 energy ``u^T Q u + lam sum w |u|``.
-    kkt_residual : float, relative KKT residual of the whole-mesh problem.
+    kkt_residual : float, relative KKT residual of the whole-mesh problem (the classic one:
+        the largest violation over free vertices, divided by ``lam w_i``).
+    kkt_floor : float or None, the rounding floor of that residual at this field: the most that
+        double precision's rounding alone may leave of it (``max_i c_i eps (|2Q| |u|)_i / (lam w_i)``,
+        docs/method.md). None when not measured (the classic residual was well below ``tol``).
+    certified_by_floor : bool, the field is certified although ``kkt_residual > tol``: at every
+        vertex the violation is within ``tol lam w_i`` plus its rounding floor.
     iterations, factorizations : solver work.
     seconds : wall time of the solve.
     solver : backend that produced ``u`` (e.g. ``"local"``, ``"osqp"``).
-    status : ``"solved"`` (certified to ``tol``), ``"solved_fallback"`` (the
+    status : ``"solved"`` (certified to ``tol``, or to ``tol`` plus the rounding floor:
+        ``certified_by_floor``), ``"solved_fallback"`` (the
         fast solver gave up, whole-mesh OSQP certified), ``"inaccurate"``
         (residual above ``tol``: not to be trusted) or ``"failed"``.
     """
@@ -79,6 +93,8 @@ class FieldResult:
     tol: float
     message: str = ""
     factorizations: int = 0
+    kkt_floor: float = None
+    certified_by_floor: bool = False
 
     @property
     def ok(self):
@@ -243,18 +259,18 @@ class LocalizedField:
         used = backend.name
         out = self._guarded(backend, prob)
         status = out.status
-        if status == "solved" and not self._residual(prob, out) <= prob.tol:   # NaN is not <= tol
+        if status == "solved" and not self._measure(prob, out) <= prob.tol:   # NaN is not <= tol
             status = out.status = "inaccurate"      # never report an uncertified field as solved
-            out.message = f"KKT residual {out.kkt:.1e} above tol {prob.tol:.0e}"
+            out.message = _above_tol(out, prob.tol)
 
         if status != "solved" and name in ("auto", "local"):
             if "osqp_fallback" not in self._backends:
                 from lqh.solvers.osqp_backend import OSQPBackend
                 self._backends["osqp_fallback"] = OSQPBackend(max_iter=FALLBACK_MAX_ITER)   # never hang
             fb = self._guarded(self._backends["osqp_fallback"], prob)
-            if fb.status == "solved" and not self._residual(prob, fb) <= prob.tol:
+            if fb.status == "solved" and not self._measure(prob, fb) <= prob.tol:
                 fb.status = "inaccurate"
-                fb.message = f"KKT residual {fb.kkt:.1e} above tol {prob.tol:.0e}"
+                fb.message = _above_tol(fb, prob.tol)
             if fb.status != "solved" and self._worse(prob, fb, out):
                 # neither is certified, and the fallback is no nearer the optimum: keep the local
                 # field (armadillo: local 1.5e-5 against OSQP's 1.1e+6 at the end of its budget)
@@ -308,11 +324,14 @@ class LocalizedField:
             return out.status != "failed"
         if out.status == "failed":
             return False
-        return not cls._residual(prob, fb) < cls._residual(prob, out)
+        return not cls._measure(prob, fb) < cls._measure(prob, out)
 
     @staticmethod
-    def _residual(prob, out):
-        """The whole-mesh KKT residual: the backend's own when it measured it and it is far below tol.
+    def _measure(prob, out):
+        """The certificate's measure of ``out`` (:class:`lqh.core.energy.Certificate`): its whole-mesh
+        KKT residual beyond the rounding floor, or the backend's own residual when it measured that
+        and it is far below tol. Sets ``out.kkt`` (the classic residual), ``out.floor`` and
+        ``out.beyond_floor``.
 
         A backend that measures the certificate on the support's neighbourhood
         (the local solver) sums the gradient in another order than ``Q @ u``;
@@ -324,24 +343,30 @@ class LocalizedField:
         """
         kkt = getattr(out, "kkt", None)
         if out.kkt_whole_mesh:
-            return kkt                              # measured here already (solve, then _result)
+            return out.beyond_floor                 # measured here already (solve, then _result)
         if kkt is None or not kkt <= CONFIRM_BELOW * prob.tol:
-            out.kkt = kkt_residual(prob.Q, prob.w, prob.lam, out.u, prob.free)
+            cert = kkt_certificate(prob.Q, prob.w, prob.lam, out.u, prob.free, *floor_operators(prob.Q, prob.E))
+            out.kkt, out.floor, out.beyond_floor = cert.residual, cert.floor, cert.beyond_floor
             out.kkt_whole_mesh = True
-        return out.kkt
+        elif out.beyond_floor is None:
+            out.beyond_floor = kkt                  # at most the classic residual
+        return out.beyond_floor
 
     def _result(self, prob, out, status, used, seconds):
         u = out.u
-        res = self._residual(prob, out)
+        self._measure(prob, out)
+        res = out.kkt
         obj = getattr(out, "objective", None)
         if obj is None:
             obj = objective(prob.Q, prob.w, prob.lam, u)
         support = getattr(out, "support", None)
         if support is None:
             support = np.flatnonzero(u)
+        by_floor = status in ("solved", "solved_fallback") and not res <= prob.tol
         return FieldResult(u=u, support=support, objective=obj, kkt_residual=float(res),
                            iterations=out.iterations, seconds=seconds, solver=used, status=status,
-                           lam=prob.lam, tol=prob.tol, message=out.message, factorizations=out.factorizations)
+                           lam=prob.lam, tol=prob.tol, message=out.message, factorizations=out.factorizations,
+                           kkt_floor=None if out.floor is None else float(out.floor), certified_by_floor=by_floor)
 
 
 class GlobalField:

@@ -51,6 +51,8 @@ class Outcome:
     objective: float = None  # whole-mesh objective, when the backend measured it
     support: np.ndarray = None   # sorted indices of u != 0, when the backend knows them
     kkt_whole_mesh: bool = False  # kkt was measured on the whole mesh (by LocalizedField)
+    floor: float = None      # rounding floor of kkt (lqh.core.energy.Certificate), when measured
+    beyond_floor: float = None   # kkt beyond that floor, when measured (the certificate's measure)
 
 
 class CholeskyFactor:

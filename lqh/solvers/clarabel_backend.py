@@ -4,7 +4,8 @@ Same split formulation as the OSQP backend, with the non-negative cone.
 Interior-point iterates are never exactly zero, so the support is read off by
 thresholding ``|u|`` at several relative levels; for each, the stationarity
 system on the candidate support is solved exactly and the KKT certificate
-decides. The first candidate that certifies is returned; if none does, a
+decides (to tol, or to tol plus the rounding floor: lqh.core.energy.Certificate).
+The first candidate that certifies is returned; if none does, a
 few KKT-driven support corrections follow (a vertex whose true value is
 1e-12 is invisible to an interior point at 1e-10), and if the certificate
 still fails the status is "inaccurate".
@@ -14,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from lqh.core.energy import kkt_residual, objective
+from lqh.core.energy import floor_operators, kkt_certificate, objective
 from lqh.errors import SolverError
 from lqh.solvers.base import Outcome, polish_support, refine_support
 
@@ -55,17 +56,21 @@ class ClarabelBackend:
         u_raw[free] = uf
         self.raw_objective = objective(prob.Q, prob.w, prob.lam, u_raw)
         scale = max(np.abs(uf).max(), np.abs(prob.p).max())
+        ops = floor_operators(prob.Q, prob.E)
+
+        def measure(v):        # the certificate's measure: the KKT residual beyond the rounding floor
+            return kkt_certificate(prob.Q, prob.w, prob.lam, v, free, *ops).beyond_floor
         best, best_res = u_raw, np.inf
         for rel in (1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3):
             cand = polish_support(prob, u_raw, np.abs(uf) <= rel * scale)
-            res = kkt_residual(prob.Q, prob.w, prob.lam, cand, free)
+            res = measure(cand)
             if res < best_res:
                 best, best_res = cand, res
             if res <= prob.tol:
                 break
         if best_res > prob.tol:
             best, _ = refine_support(prob, best)
-            best_res = kkt_residual(prob.Q, prob.w, prob.lam, best, free)
+            best_res = measure(best)
         status = "solved" if best_res <= prob.tol else "inaccurate"
         msg = "" if status == "solved" else f"no rounding of the interior point certified (KKT {best_res:.2e})"
         return Outcome(best, int(sol.iterations), status, msg)

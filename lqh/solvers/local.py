@@ -77,6 +77,7 @@ import scipy.sparse as sp
 from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs
 
 from lqh.solvers._kernels_np import gather, positions   # the index-set helpers both kernel versions share
+from lqh.core.energy import rounding_gamma
 from lqh.solvers.kernels import K
 from lqh.solvers.base import CholeskyFactor, Outcome, factor_spd
 from lqh.solvers.homotopy import ExactPath, PathAborted
@@ -207,6 +208,15 @@ class _Window:
         self.diag = self.Q.diagonal()
         self.free = is_free[W]
         self.w = w[W]
+        self._floor = None
+
+    def floor_terms(self, Q):
+        """``(|Q_WW|, gamma_{k_i+2} per window row)`` for the rounding floor, with k_i the entries of
+        row i of the whole ``Q`` (computed once per window)."""
+        if self._floor is None:
+            self._floor = (sp.csr_matrix((np.abs(self.Q.data), self.Q.indices, self.Q.indptr), shape=self.Q.shape),
+                           rounding_gamma(np.diff(Q.indptr)[self.W] + 2))
+        return self._floor
 
     def contains(self, S):
         """True when every vertex of sorted ``S`` is in the core (its Q-row lies inside W)."""
@@ -242,6 +252,8 @@ class _RunResult:
         self.status, self.msg = "inaccurate", "no convergence in the iteration budget"
         self.it = self.nfact = 0
         self.kkt = self.energy = None
+        self.floor = None                  # rounding floor of the residual, when measured
+        self.beyond = None                 # residual beyond that floor (kkt when not measured)
 
 
 class LocalBackend:
@@ -363,11 +375,12 @@ class LocalBackend:
             # the last solve's problem again (a coordinate a paper-mode drag did not change, say):
             # its certified optimum, without a solve
             self._warm = warm
-            S, x, kkt, energy = warm[0], warm[2], warm[6], warm[7]
+            S, x, kkt, energy, floor, beyond = warm[0], warm[2], warm[6], warm[7], warm[8], warm[9]
             u = np.zeros(prob.n)
             u[C] = p
             u[S] = x
-            return Outcome(u, 0, "solved", "", kkt=kkt, objective=energy, support=_merge(S, nzC))
+            return Outcome(u, 0, "solved", "", kkt=kkt, objective=energy, support=_merge(S, nzC),
+                           floor=floor, beyond_floor=beyond)
         if warm is not None:
             p0, lam0 = warm[3], warm[4]
             scale = max(float(np.abs(p0).max(initial=0.0)), float(np.abs(p).max(initial=0.0)), 1e-300)
@@ -406,12 +419,12 @@ class LocalBackend:
                 # its residual, for the caller to weigh against the fallback's
                 u[r.S] = r.x
                 return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact, kkt=r.kkt,
-                               objective=r.energy, support=_merge(r.S, nzC))
+                               objective=r.energy, support=_merge(r.S, nzC), floor=r.floor, beyond_floor=r.beyond)
             return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact)
         u[r.S] = r.x
-        self._warm = (r.S, r.s, r.x, p.copy(), lam, prob.tol, r.kkt, r.energy)
+        self._warm = (r.S, r.s, r.x, p.copy(), lam, prob.tol, r.kkt, r.energy, r.floor, r.beyond)
         return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact, kkt=r.kkt,
-                       objective=r.energy, support=_merge(r.S, nzC))
+                       objective=r.energy, support=_merge(r.S, nzC), floor=r.floor, beyond_floor=r.beyond)
 
     def _continue(self, prob, warm, nzC):
         """Warm solve: follow the straight path from the previous optimum to the new (p, lam).
@@ -637,16 +650,21 @@ class LocalBackend:
                         uW[Sl] = x
                         break
                     x, y, g, viol, kkt = x2, y2, g2, viol2, kkt2
-                if kkt > 0.1 * tol and bordered:
+                # the test is the residual beyond the rounding floor (energy.Certificate), which
+                # only the rare residual near or above tol needs measured
+                floor, beyond = (None, kkt) if kkt <= 0.1 * tol else self._floor(win, uW, g, Sl, s, lw, viol)
+                if beyond > 0.1 * tol and bordered:
                     self._base = None          # bordered solve not accurate enough: refactor
                     res.converged = False
                     continue
                 energy = float(np.dot(uW, y)) + lam * (float(np.dot(win.w[Sl], np.abs(x))) + absC)
-                if kkt <= tol:
+                res.floor, res.beyond = floor, beyond
+                if beyond <= tol:
                     res.status, res.msg = "solved", ""
                 else:
                     res.status = "inaccurate"
-                    res.msg = f"KKT residual {kkt:.1e} > tol (ill-conditioned support system)"
+                    res.msg = (f"KKT residual {kkt:.1e} > tol, {beyond:.1e} beyond its rounding floor "
+                               f"(ill-conditioned support system)")
                 break
             self.trace.append((len(S), int(wrong.sum()), int(entering.size), safe))
             changes = int(wrong.sum()) + int(entering.size)
@@ -702,6 +720,16 @@ class LocalBackend:
         res.S, res.s, res.x = S, s, x
         res.it, res.nfact, res.kkt, res.energy = it, nfact, kkt, energy
         return res
+
+    def _floor(self, win, uW, g, Sl, s, lw, viol):
+        """(rounding floor, residual beyond it) of the window's field, relative to ``lam w``
+        (:class:`lqh.core.energy.Certificate`): exact on the whole mesh while S is in the core."""
+        absQ, gamma = win.floor_terms(self._Q)
+        v = viol * lw
+        v[Sl] = np.abs(g[Sl] + lw[Sl] * s)
+        f = gamma * (2.0 * (absQ @ np.abs(uW)))
+        fr = win.free
+        return float((f[fr] / lw[fr]).max(initial=0.0)), float((np.maximum(v - f, 0.0)[fr] / lw[fr]).max(initial=0.0))
 
     def _window_terms(self, S, nzC, C, p, lam):
         """The window of ``S`` and what a (p, lam) iterate on it needs: (window, u on the constraints,

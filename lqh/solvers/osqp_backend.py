@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from lqh.core.energy import kkt_residual
+from lqh.core.energy import floor_operators, kkt_certificate
 from lqh.solvers.base import Outcome, refine_support
 
 _SETTINGS = dict(polishing=True, warm_starting=True, verbose=False, polish_refine_iter=10,
@@ -80,7 +80,7 @@ class OSQPBackend:
             self._setup(prob, q)
         else:
             self._solver.update(q=q)
-        iters, status, res = 0, "failed", np.inf
+        iters, status, res, cert = 0, "failed", np.inf, None
         eps = self.eps
         retried = False
         for _attempt in range(3):
@@ -93,11 +93,12 @@ class OSQPBackend:
             uf = r.x[:k].copy()
             uf[zero] = 0.0
             u[free] = uf
-            res = kkt_residual(prob.Q, prob.w, prob.lam, u, free)
-            if res > prob.tol:
+            cert = kkt_certificate(prob.Q, prob.w, prob.lam, u, free, *floor_operators(prob.Q, prob.E))
+            if not cert.certifies(prob.tol):
                 u, _ = refine_support(prob, u)
-                res = kkt_residual(prob.Q, prob.w, prob.lam, u, free)
-            if res <= prob.tol:
+                cert = kkt_certificate(prob.Q, prob.w, prob.lam, u, free, *floor_operators(prob.Q, prob.E))
+            res = cert.residual
+            if cert.certifies(prob.tol):            # to tol, or to tol plus the rounding floor
                 status = "solved"
                 break
             status = "inaccurate"
@@ -112,4 +113,7 @@ class OSQPBackend:
         if retried:
             self._solver.update_settings(eps_abs=self.eps, eps_rel=self.eps, max_iter=self.max_iter)
         msg = "" if status == "solved" else f"OSQP reached KKT residual {res:.2e} > tol {prob.tol:.1e}"
-        return Outcome(u, iters, status, msg)
+        if cert is None:
+            return Outcome(u, iters, status, msg)
+        return Outcome(u, iters, status, msg, kkt=cert.residual, floor=cert.floor, beyond_floor=cert.beyond_floor,
+                       kkt_whole_mesh=True)
