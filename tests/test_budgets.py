@@ -148,3 +148,29 @@ def test_the_fallback_replaces_the_local_field_only_when_its_residual_is_lower(s
     assert res.kkt_residual == pytest.approx(min(r_local, r_fb), rel=1e-9)
     assert ("the osqp fallback did worse" in res.solver) == local_better
     assert res.solver.startswith("osqp (fallback") != local_better
+
+
+def test_a_bad_warm_start_restarts_cold_once_it_has_spent_a_cold_solve(monkeypatch):
+    """Warm is never slower than cold by more than the cold solve itself: a deliberately bad warm start
+    (the optimum with its signs and values reversed, and lam 10% away) spends the last cold solve's
+    work (iterations and factorisations, not seconds), then solves cold. Without the restart it took
+    58 iterations and 17 factorisations here, against the cold solve's 3 and 2."""
+    V, F = lqh.icosphere(4)
+    field = lqh.LocalizedField(V, F, solver="local")
+    backend = field.backend("local")
+    lam = lam_for_radius(field.E, 0, 1.0, 0.8)
+    cold = field.solve([0], [1.0], lam)
+    assert cold.status == "solved" and not backend.restarted_cold
+    S, s, x, p0 = backend._warm[:4]
+    backend._warm = (S, -s, -x, p0, lam / 1.1) + backend._warm[5:]
+    res = field.solve([0], [1.0], lam)
+    assert backend.restarted_cold
+    assert res.status == "solved" and res.objective == pytest.approx(cold.objective, rel=1e-12)
+    np.testing.assert_array_equal(res.support, cold.support)
+    cost = backend._cost(cold.iterations, cold.factorizations)
+    # the warm work (at most the cold cost plus one step) and a cold solve's
+    assert res.factorizations <= 2 * cold.factorizations + 1
+    assert backend._cost(res.iterations, res.factorizations) <= 2 * cost + 1.5
+    # a good warm start does not restart
+    res = field.solve([0], [1.05], lam * 1.05)
+    assert res.status == "solved" and not backend.restarted_cold

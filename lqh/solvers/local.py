@@ -38,6 +38,10 @@ from one solve and applied in adaptive batches, each corrected by PDAS
 (:meth:`LocalBackend._continue`). Where the events are so tightly coupled
 that batches settle only a few at a time, the rest of the path is followed
 exactly, one event at a time (:mod:`lqh.solvers.homotopy`).
+A warm solve never costs more than about a cold one on top: work is
+counted in factorisations and iterations (never seconds), and one that has
+spent what the last cold solve at its constraint set did restarts cold
+(``LocalSettings.iteration_cost``).
 
 PDAS converges fast from a good guess. Far from it, the rim of a biharmonic
 support churns: its outer band has the opposite sign and values ~1e-3 of the
@@ -274,6 +278,8 @@ class LocalBackend:
         self._batch = self.settings.batch_start   # events per continuation step (adapted, kept across solves)
         self._in_warm = False
         self.path_steps = 0           # continuation steps of the last warm solve (0 when cold)
+        self._cold_cost = None        # work of the last cold solve at this constraint set (see _cost)
+        self.restarted_cold = False   # the last warm solve spent a cold solve's work and restarted cold
         self._Q = None
         self._key = None
         self._warm = None
@@ -295,6 +301,7 @@ class LocalBackend:
             self._warm = None
             self._ep = None
             self._batch = self.settings.batch_start   # a new region: its events' coupling is not known yet
+            self._cold_cost = None
 
     def _reset_probe(self):
         """The probe of batches back to its first interval, at every cold solve (new handles or
@@ -389,6 +396,18 @@ class LocalBackend:
                 # a handle changed sign, or a large jump: the path would be long, and the
                 # scaling-law guess is the better start
                 warm = None
+        self.restarted_cold = False
+        if warm is not None:
+            self._in_warm = True
+            try:
+                r = self._continue(prob, warm, nzC, self._cold_cost)
+            finally:
+                self._in_warm = False
+            if r.status == "over budget":
+                # the warm solve has spent what the last cold one did: cold from here, its work counted
+                self.restarted_cold = True
+                spent = r
+                warm = None
         if warm is None:
             self._ep = None
             self._reset_probe()
@@ -405,12 +424,9 @@ class LocalBackend:
                     S, s = big.S, big.s
             if r is None:
                 r = self._run(prob, S, s, p, lam, nzC, self.settings.max_iter, safe_ok=True, certify=True)
-        else:
-            self._in_warm = True
-            try:
-                r = self._continue(prob, warm, nzC)
-            finally:
-                self._in_warm = False
+            self._cold_cost = self._cost(r.it, r.nfact)
+            if self.restarted_cold:
+                r.it, r.nfact = r.it + spent.it, r.nfact + spent.nfact
         u = np.zeros(prob.n)
         u[C] = p
         if r.status != "solved":
@@ -426,7 +442,15 @@ class LocalBackend:
         return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact, kkt=r.kkt,
                        objective=r.energy, support=_merge(r.S, nzC), floor=r.floor, beyond_floor=r.beyond)
 
-    def _continue(self, prob, warm, nzC):
+    def _cost(self, iterations, factorizations):
+        """A solve's work in factorisations: each iteration counts as ``settings.iteration_cost``."""
+        return factorizations + self.settings.iteration_cost * iterations
+
+    def _left(self, budget, it, nfact):
+        """What is left of ``budget`` (None: no budget) after ``it`` iterations and ``nfact`` factorisations."""
+        return None if budget is None else budget - self._cost(it, nfact)
+
+    def _continue(self, prob, warm, nzC, budget=None):
         """Warm solve: follow the straight path from the previous optimum to the new (p, lam).
 
         The lasso optimum is piecewise linear in ``(p, lam)``: on a fixed
@@ -451,6 +475,9 @@ class LocalBackend:
         the end point is certified; if the path stalls, the full method
         (PDAS, then feature-sign search) takes over from the last optimum
         reached.
+
+        ``budget`` (in :meth:`_cost` units, None: none) is the work of the last cold solve: once
+        the path has spent it, the result has status "over budget" and the caller solves cold.
         """
         S, s, x, p0, lam0 = warm[:5]
         p1, lam1 = prob.p, prob.lam
@@ -461,6 +488,8 @@ class LocalBackend:
         r = None
         exact_tried = False
         while it < self.settings.path_iter:
+            if budget is not None and self._cost(it, nfact) > budget:
+                return self._over_budget(S, s, it, nfact)
             if (pred is None and not exact_tried and self.settings.exact_batch is not None
                     and self._batch <= self.settings.exact_batch
                     and self._base is not None and self._base.keep_z):
@@ -508,7 +537,10 @@ class LocalBackend:
                     r.nfact += 1
                     refactored = True
                 if r is None:
-                    r = self._run(prob, S, s, p1, lam1, nzC, self.settings.max_iter, safe_ok=True, certify=True)
+                    r = self._run(prob, S, s, p1, lam1, nzC, self.settings.max_iter, safe_ok=True, certify=True,
+                                  budget=self._left(budget, it, nfact))
+                    if r.status == "over budget":
+                        return self._over_budget(S, s, it + r.it, nfact + r.nfact)
                 self.exact_final_iterations = r.it
                 if r.status == "solved" and r.it == 1 and not refactored:
                     self._ep = ep                    # it landed: the next path can start from it
@@ -549,9 +581,18 @@ class LocalBackend:
             self._probing, self._probe_every = False, self.settings.exact_probe   # the batches held
         if r is None or not (r.converged and tt == 1.0):
             # the path stalled or is too long: the full method from the last optimum reached
-            r = self._run(prob, S, s, p1, lam1, nzC, self.settings.max_iter, safe_ok=True, certify=True)
+            r = self._run(prob, S, s, p1, lam1, nzC, self.settings.max_iter, safe_ok=True, certify=True,
+                          budget=self._left(budget, it, nfact))
             it, nfact = it + r.it, nfact + r.nfact
+            if r.status == "over budget":
+                return self._over_budget(S, s, it, nfact)
         r.it, r.nfact = it, nfact
+        return r
+
+    @staticmethod
+    def _over_budget(S, s, it, nfact):
+        r = _RunResult(S, s)
+        r.status, r.msg, r.it, r.nfact = "over budget", "the warm solve spent a cold solve's work", it, nfact
         return r
 
     def _predict(self, prob, S, s, x, p, lam, p1, lam1, nzC):
@@ -580,8 +621,10 @@ class LocalBackend:
         order = np.argsort(times, kind="stable")
         return times[order], verts[order], signs[order], int(fresh)
 
-    def _run(self, prob, S, s, p, lam, nzC, max_iter, safe_ok, certify):
-        """PDAS (then feature-sign search if ``safe_ok``) at ``(p, lam)`` from ``(S, s)``."""
+    def _run(self, prob, S, s, p, lam, nzC, max_iter, safe_ok, certify, budget=None):
+        """PDAS (then feature-sign search if ``safe_ok``) at ``(p, lam)`` from ``(S, s)``.
+
+        ``budget``: work (:meth:`_cost` units) after which the run stops with status "over budget"."""
         C, tol = prob.C, prob.tol
         thr = min(tol, 1e-6) * 1e-3      # enter when the violation exceeds this
         seen = set()
@@ -596,6 +639,9 @@ class LocalBackend:
         res = _RunResult(S, s)
         last_changes = np.inf
         while it < max_iter or (safe and it < self.settings.fs_iter):
+            if budget is not None and self._cost(it, nfact) > budget:
+                res.status, res.msg = "over budget", "the warm solve spent a cold solve's work"
+                break
             if self.should_stop is not None and self.should_stop():
                 from lqh.errors import Cancelled
                 raise Cancelled("the solve was superseded by a newer request")

@@ -80,6 +80,10 @@ class LocalSettings:
 
     Warm solves (the path from the previous optimum)
     ------------------------------------------------
+    iteration_cost : float, 0.05
+        Work is counted in factorisations, an iteration as this share of one. A warm solve
+        that has spent the work of the last cold solve at its constraint set restarts cold
+        (so a warm solve costs at most about twice a cold one, never an unbounded multiple).
     warm_limit : float, 0.15
         Largest relative change of ``(p, lam)`` a warm solve follows the path for;
         beyond it (or when a handle changes sign) the solve is cold.
@@ -135,6 +139,7 @@ class LocalSettings:
     max_new_columns_cholesky: int = 192
     max_z_bytes: int = 160 * 2 ** 20
     warm_cholesky: bool = True
+    iteration_cost: float = 0.05
     warm_limit: float = 0.15
     warm_iter: int = 5
     path_iter: int = 150
