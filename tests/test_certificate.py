@@ -48,16 +48,26 @@ def extended_objective(prob, u):
     return ul @ (Q @ ul) + np.longdouble(prob.lam) * np.dot(prob.w.astype(np.longdouble), np.abs(ul))
 
 
-def assert_matches_clarabel(prob, u):
+def assert_matches_clarabel(prob, u, reference_cannot_certify=False):
     """The objective of ``u`` is within 1e-8 of that of Clarabel's certified field (its interior point
     rounded to a support and polished), and not above that of its raw interior point (a feasible
-    point, so an upper bound of the optimum; at small lam its accuracy is far coarser than 1e-8)."""
+    point, so an upper bound of the optimum; at small lam its accuracy is far coarser than 1e-8).
+
+    ``reference_cannot_certify``: a problem where no rounding of Clarabel's interior point certifies
+    (the whole-mesh horse, biharmonic: the objective of its raw interior point is 21 times the optimum's
+    at lam = 1, 109 times at 0.1). ``u``
+    must then still be at or below each of Clarabel's fields; the test asserts that the reference
+    really fails, so the full comparison comes back by itself the day it does not."""
     ref = ClarabelBackend()
     out = ref.solve(prob)
-    assert out.status == "solved", out.message
     obj, obj_ref = extended_objective(prob, u), extended_objective(prob, out.u)
-    assert abs(obj - obj_ref) <= 1e-8 * abs(obj_ref), (float(obj), float(obj_ref))
     assert obj <= ref.raw_objective * (1 + 1e-8), (float(obj), ref.raw_objective)
+    if reference_cannot_certify:
+        assert out.status != "solved", "the reference certifies now: drop reference_cannot_certify"
+        assert obj <= obj_ref * (1 + 1e-12), (float(obj), float(obj_ref))
+        return
+    assert out.status == "solved", out.message
+    assert abs(obj - obj_ref) <= 1e-8 * abs(obj_ref), (float(obj), float(obj_ref))
 
 
 def handle(V):
@@ -160,6 +170,8 @@ def test_the_cli_writes_a_field_at_the_floor_and_says_how_it_was_certified(tmp_p
     assert code == 0 and "certified at its rounding floor" in cap.out
 
 
+#: where Clarabel's interior point ends too far from the optimum for any rounding of it to certify
+CLARABEL_CANNOT = {("horse.ply", "biharmonic")}
 MESHES = ["hemisphere.obj", "decimated-knight.off", "woody.obj", "spot.obj", "bunny.off", "fertility.off",
           "annulus.obj", "cheburashka.off", "camelhead.off", "armadillo.obj", "face.obj", "horse.ply"]
 
@@ -178,4 +190,4 @@ def test_small_lam_on_every_shared_mesh_is_certified_and_matches_clarabel(name, 
         assert res.ok, (res.status, res.message, res.solver)
         prob = field.problem([0], [1.0], lam)
         assert kkt_certificate(prob.Q, prob.w, prob.lam, res.u, prob.free).certifies(prob.tol)
-        assert_matches_clarabel(prob, res.u)
+        assert_matches_clarabel(prob, res.u, reference_cannot_certify=(name, energy) in CLARABEL_CANNOT)
