@@ -191,3 +191,23 @@ def test_small_lam_on_every_shared_mesh_is_certified_and_matches_clarabel(name, 
         prob = field.problem([0], [1.0], lam)
         assert kkt_certificate(prob.Q, prob.w, prob.lam, res.u, prob.free).certifies(prob.tol)
         assert_matches_clarabel(prob, res.u, reference_cannot_certify=(name, energy) in CLARABEL_CANNOT)
+
+
+def test_the_large_region_method_certifies_at_the_floor_too(monkeypatch):
+    """The mask through the interior point and its polish (lqh.solvers.interior, used for cold solves
+    of large predicted regions; forced here): certified at the floor, the same field as the
+    active-set method's."""
+    from lqh.solvers import interior
+    if not interior.available():
+        pytest.skip("cvxopt is not installed")
+    V, F = mask()
+    h = handle(V)
+    ref = lqh.LocalizedField(V, F).solve([h], [1.0], 1.0)
+    monkeypatch.setattr(interior.SETTINGS, "min_guess", 1)
+    calls = []
+    real = interior.solve_cold
+    monkeypatch.setattr(interior, "solve_cold", lambda *a, **k: calls.append(1) or real(*a, **k))
+    res = lqh.LocalizedField(V, F).solve([h], [1.0], 1.0)
+    assert calls and res.status == "solved" and res.solver == "local" and res.certified_by_floor
+    np.testing.assert_array_equal(res.support, ref.support)
+    np.testing.assert_allclose(res.u, ref.u, rtol=0, atol=1e-9)

@@ -179,10 +179,13 @@ def test_large_support_matches_the_active_set_method(fraction):
 
 
 def test_converged_short_of_tol_is_reported_with_its_residual(forced, monkeypatch):
-    """A tol below double precision's reach: the polish converges (support and signs settled) but
+    """A tol below double precision's reach, and no rounding floor to allow for it (the floor would
+    certify this field; docs/method.md §3): the polish converges (support and signs settled) but
     cannot certify; the backend reports that field as inaccurate with its residual, as the
     active-set method does, without running the active-set method on top."""
+    from lqh.solvers import interior
     from lqh.solvers.local import LocalBackend
+    monkeypatch.setattr(interior, "rounding_gamma", lambda k: np.zeros(len(k)))
     runs = []
     real_run = LocalBackend._run
     monkeypatch.setattr(LocalBackend, "_run", lambda self, *a, **k: runs.append(1) or real_run(self, *a, **k))

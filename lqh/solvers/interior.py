@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from lqh.core.energy import rounding_gamma
 from lqh.solvers.base import CholeskyFactor, splu_spd
 from lqh.solvers.kernels import K
 
@@ -316,6 +317,8 @@ class LargeResult:
         self.status, self.msg = "inaccurate", "large-region solve: no convergence in the iteration budget"
         self.it = self.nfact = 0
         self.kkt = self.energy = None
+        self.floor = None                  # rounding floor of the residual, when measured
+        self.beyond = None                 # residual beyond that floor (kkt when not measured)
         self.ipm_iterations = 0
         self.polish_iterations = 0
         self.windows = []
@@ -324,6 +327,18 @@ class LargeResult:
 def _kkt(g, Sl, s, lw, viol):
     stat = np.abs(g[Sl] + lw[Sl] * s) / lw[Sl]
     return float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
+
+
+def _floor(prob, win, uW, g, Sl, s, viol):
+    """(rounding floor, residual beyond it) of the window's field, relative to ``lam w``, as the local
+    solver measures them (exact on the whole mesh while the support is in the window's core)."""
+    lw = win.lw
+    absQ = sp.csr_matrix((np.abs(win.Q.data), win.Q.indices, win.Q.indptr), shape=win.Q.shape)
+    f = rounding_gamma(np.diff(prob.Q.indptr)[win.W] + 2) * (2.0 * (absQ @ np.abs(uW)))
+    v = viol * lw
+    v[Sl] = np.abs(g[Sl] + lw[Sl] * s)
+    fr = win.free
+    return float((f[fr] / lw[fr]).max(initial=0.0)), float((np.maximum(v - f, 0.0)[fr] / lw[fr]).max(initial=0.0))
 
 
 def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None, max_iter=None):
@@ -383,11 +398,15 @@ def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None, max_it
             res.S, res.s, res.x = S, s, x
             res.kkt = kkt
             res.energy = float(np.dot(uW, y)) + prob.lam * (float(np.dot(win.w[Sl], np.abs(x))) + win.absC)
-            if kkt <= tol:
+            # the certificate's test is the residual beyond the rounding floor (lqh.core.energy.Certificate),
+            # measured only when the classic residual is near tol
+            res.floor, res.beyond = (None, kkt) if kkt <= 0.1 * tol else _floor(prob, win, uW, g, Sl, s, viol)
+            if res.beyond <= tol:
                 res.status, res.msg = "solved", ""
             else:
                 res.status = "inaccurate"
-                res.msg = f"KKT residual {kkt:.1e} > tol (ill-conditioned support system)"
+                res.msg = (f"KKT residual {kkt:.1e} > tol, {res.beyond:.1e} beyond its rounding floor "
+                           f"(ill-conditioned support system)")
             break
         if not damped:
             sig = hash((S.tobytes(), s.tobytes()))
