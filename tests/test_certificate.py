@@ -60,8 +60,8 @@ def assert_matches_clarabel(prob, u, reference_cannot_certify=False):
     really fails, so the full comparison comes back by itself the day it does not."""
     ref = ClarabelBackend()
     out = ref.solve(prob)
-    obj, obj_ref = extended_objective(prob, u), extended_objective(prob, out.u)
-    assert obj <= ref.raw_objective * (1 + 1e-8), (float(obj), ref.raw_objective)
+    obj, obj_ref, obj_raw = extended_objective(prob, u), extended_objective(prob, out.u), extended_objective(prob, ref.raw_u)
+    assert obj <= obj_raw * (1 + 1e-12), (float(obj), float(obj_raw))
     if reference_cannot_certify:
         assert out.status != "solved", "the reference certifies now: drop reference_cannot_certify"
         assert obj <= obj_ref * (1 + 1e-12), (float(obj), float(obj_ref))

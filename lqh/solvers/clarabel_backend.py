@@ -25,7 +25,7 @@ class ClarabelBackend:
 
     def __init__(self, tol=1e-10):
         self.tol = tol
-        self.raw_objective = None
+        self.raw_objective = self.raw_u = None
 
     def solve(self, prob):
         try:
@@ -54,6 +54,7 @@ class ClarabelBackend:
         uf = x[:k] - x[k:]
         u_raw = u.copy()
         u_raw[free] = uf
+        self.raw_u = u_raw                  # the interior point itself, for references that evaluate it
         self.raw_objective = objective(prob.Q, prob.w, prob.lam, u_raw)
         scale = max(np.abs(uf).max(), np.abs(prob.p).max())
         ops = floor_operators(prob.Q, prob.E)
