@@ -489,8 +489,7 @@ def test_the_exact_path_through_window_regrowth_and_a_full_column_cache(monkeypa
     """A window of one ring of Q (every entering vertex is at its edge, so the window grows on the
     way) and a column cache of 24 (the path passes it; the base is refactored after): the
     path still lands on the optimum, which Clarabel confirms."""
-    from lqh.solvers import homotopy, local
-    monkeypatch.setattr(local._Base, "max_columns", 24)
+    from lqh.solvers import homotopy
     regrown = []
     real = homotopy.ExactPath._regrow
 
@@ -511,6 +510,7 @@ def test_the_exact_path_through_window_regrowth_and_a_full_column_cache(monkeypa
     backend = field.backend("local")
     backend.exact_batch = 10 ** 9
     backend.margin = 1
+    backend.max_columns = 24
     lam = lam_for_radius(field.E, 0, 1.0, 0.8)             # a ~340-vertex support
     for p in (1.0, 1.05, 1.1, 1.15):
         res = field.solve([0], [p], lam)
@@ -568,7 +568,7 @@ def test_a_singular_border_in_the_exact_path_hands_over_to_the_batched_path(monk
         field = lqh.LocalizedField(V, F, solver="local")
         backend = field.backend("local")
         backend.exact_batch = 10 ** 9
-        homotopy.ExactPath.refresh = 4 if fail_at else 64
+        backend.path_refresh = 4 if fail_at else 64
         field.solve([0], [1.0], lam)
         calls = []
         real_inv = np.linalg.inv
@@ -583,7 +583,6 @@ def test_a_singular_border_in_the_exact_path_hands_over_to_the_batched_path(monk
             res = field.solve([0], [1.1], lam)
         finally:
             monkeypatch.setattr(homotopy.np.linalg, "inv", real_inv)
-            homotopy.ExactPath.refresh = 64
         assert len(calls) > fail_at and not backend.exact_done
         assert res.status == "solved", res.message
         assert_matches_reference(field.problem([0], [1.1], lam), res.u)
@@ -611,9 +610,8 @@ def test_a_path_end_refactors_when_the_column_cache_is_full(monkeypatch):
     """The column cache bounds the kept columns' memory: a certified path end whose border
     would not fit in it any more refactors, as a solve would have (found in review: only the
     border's width was checked, and the cache grew past max_columns)."""
-    from lqh.solvers import local
-    monkeypatch.setattr(local._Base, "max_columns", 40)
     field, backend, lam = _exact_path_field()
+    backend.max_columns = 40
     field.solve([0], [1.0], lam)
     for k in range(1, 9):
         res = field.solve([0], [1.0 + 0.04 * k], lam)
@@ -625,14 +623,14 @@ def test_a_path_end_refactors_when_the_column_cache_is_full(monkeypatch):
 
 def test_a_backend_certificate_is_confirmed_on_the_whole_mesh_once_and_only_when_borderline(monkeypatch):
     """A backend's own KKT residual within CONFIRM_BELOW of tol stands; above it, the whole-mesh
-    residual is measured, once per solve (it was measured twice), and decides."""
+    certificate is measured, once per solve (it was measured twice), and decides."""
     import lqh.core.fields as fields
     V, F = lqh.icosphere(3)
     field = lqh.LocalizedField(V, F, solver="local")
     real = field.backend("local")
-    measure = fields.kkt_residual
+    measure = fields.kkt_certificate
     calls = []
-    monkeypatch.setattr(fields, "kkt_residual", lambda *a: calls.append(1) or measure(*a))
+    monkeypatch.setattr(fields, "kkt_certificate", lambda *a: calls.append(1) or measure(*a))
 
     class Claims:
         """The local backend, claiming a residual of ``share * tol``."""
@@ -654,4 +652,4 @@ def test_a_backend_certificate_is_confirmed_on_the_whole_mesh_once_and_only_when
             assert not calls and res.kkt_residual == share * 1e-6 and res.ok
         else:          # measured once; the true residual (far below tol) decides, even against a claim of 3 tol
             assert len(calls) == 1 and res.ok
-            assert res.kkt_residual == measure(prob.Q, prob.w, prob.lam, res.u, prob.free) < 1e-6
+            assert res.kkt_residual == measure(prob.Q, prob.w, prob.lam, res.u, prob.free).residual < 1e-6

@@ -179,10 +179,13 @@ def test_large_support_matches_the_active_set_method(fraction):
 
 
 def test_converged_short_of_tol_is_reported_with_its_residual(forced, monkeypatch):
-    """A tol below double precision's reach: the polish converges (support and signs settled) but
+    """A tol below double precision's reach, and no rounding floor to allow for it (the floor would
+    certify this field; docs/method.md §3): the polish converges (support and signs settled) but
     cannot certify; the backend reports that field as inaccurate with its residual, as the
     active-set method does, without running the active-set method on top."""
+    from lqh.solvers import interior
     from lqh.solvers.local import LocalBackend
+    monkeypatch.setattr(interior, "rounding_gamma", lambda k: np.zeros(len(k)))
     runs = []
     real_run = LocalBackend._run
     monkeypatch.setattr(LocalBackend, "_run", lambda self, *a, **k: runs.append(1) or real_run(self, *a, **k))
@@ -198,15 +201,15 @@ def test_converged_short_of_tol_is_reported_with_its_residual(forced, monkeypatc
 
 
 def test_a_warm_solve_from_a_large_support_solves_cold():
-    """From a support of WARM_PATH_MAX_SUPPORT vertices or more, a lam change is solved cold (the
+    """From a support of LocalSettings.warm_max_support vertices or more, a lam change is solved cold (the
     large-region method) instead of following the path from the last optimum, which measured several
     times a cold solve there: the field is bit for bit a fresh cold solve's, and certified."""
-    from lqh.solvers import local
+    from lqh.solvers.settings import LocalSettings
     V, F = icosphere(6)
     warm = LocalizedField(V, F)
     lam = lam_for_radius(warm.E, 0, 1.0, 0.8)
     first = warm.solve([0], [1.0], lam)
-    assert len(first.support) >= local.WARM_PATH_MAX_SUPPORT
+    assert len(first.support) >= LocalSettings().warm_max_support
     again = warm.solve([0], [1.0], lam * 1.1)
     cold = LocalizedField(V, F, E=warm.E).solve([0], [1.0], lam * 1.1)
     assert again.status == cold.status == "solved"
