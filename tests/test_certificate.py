@@ -204,6 +204,7 @@ def test_the_large_region_method_certifies_at_the_floor_too(monkeypatch):
     h = handle(V)
     ref = lqh.LocalizedField(V, F).solve([h], [1.0], 1.0)
     monkeypatch.setattr(interior.SETTINGS, "min_guess", 1)
+    monkeypatch.setattr(interior.SETTINGS, "max_guess_share", 1.0)
     calls = []
     real = interior.solve_cold
     monkeypatch.setattr(interior, "solve_cold", lambda *a, **k: calls.append(1) or real(*a, **k))

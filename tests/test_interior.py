@@ -30,6 +30,7 @@ def forced(monkeypatch):
 
     monkeypatch.setattr(interior, "solve_cold", spy)
     monkeypatch.setattr(interior.SETTINGS, "min_guess", 0)
+    monkeypatch.setattr(interior.SETTINGS, "max_guess_share", 1.0)      # forced, whatever the guess covers
     return calls
 
 
@@ -215,3 +216,16 @@ def test_a_warm_solve_from_a_large_support_solves_cold():
     assert again.status == cold.status == "solved"
     np.testing.assert_array_equal(again.u, cold.u)
     assert again.iterations == cold.iterations
+
+
+@pytest.mark.parametrize("lam", [1.0, 0.1])
+def test_a_guess_covering_most_of_the_mesh_is_solved_by_the_active_set_method(lam):
+    """The camel head, biharmonic, consistent: at lam 1 and 0.1 the support is the whole mesh. A window
+    would be the mesh, and the interior point's signs were what the polish and PDAS then failed on (59
+    iterations at lam 1; at lam 0.1 out of budget, 'inaccurate'); from the guess PDAS takes one step."""
+    from conftest import shared_mesh
+    import lqh
+    m = lqh.read_mesh(shared_mesh("camelhead.off"))
+    res = LocalizedField(m.V, m.F).solve([0], [1.0], lam)
+    assert res.status == "solved" and res.iterations <= 3, (res.status, res.iterations)
+    assert len(res.support) == len(m.V)
