@@ -19,7 +19,10 @@ from __future__ import annotations
 import json
 import math
 
+from lqh.core.energy import DISCRETIZATIONS, ENERGIES
+from lqh.deform.deformer import MODES
 from lqh.errors import InputError
+from lqh.solvers import BACKENDS
 
 __all__ = ["check_session", "check_script_values", "PARAMS", "SESSION", "ACTION_ARGS", "MAX_COORDINATE"]
 
@@ -211,10 +214,7 @@ def any_of(*alternatives, what):
 
 # ---------------------------------------------------------------- the app's values
 
-_MODES = ("grouped", "paper", "field", "global")
-_ENERGIES = ("biharmonic", "harmonic")
-_DISCRETIZATIONS = ("consistent", "paper")
-_SOLVERS = ("auto", "local", "osqp", "clarabel")
+_MODES, _ENERGIES, _DISCRETIZATIONS, _SOLVERS = MODES, ENERGIES, DISCRETIZATIONS, BACKENDS
 
 #: The solve parameters, as a session stores them and a script's ``set`` changes them.
 PARAMS = {

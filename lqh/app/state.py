@@ -26,14 +26,13 @@ from pathlib import Path
 import numpy as np
 
 from lqh.app.schema import check_session
+from lqh.core.energy import DISCRETIZATIONS, ENERGIES
+from lqh.deform.deformer import MODES
 from lqh.errors import Cancelled, InputError, LqhError
+from lqh.solvers import BACKENDS as SOLVERS
 from lqh.solvers import kernels
 
 DEFAULT_MESH = "blob.obj"          # a demo mesh (lqh.core.demo), generated into the cache when absent
-MODES = ("grouped", "paper", "field", "global")
-ENERGIES = ("biharmonic", "harmonic")
-DISCRETIZATIONS = ("consistent", "paper")
-SOLVERS = ("auto", "local", "osqp", "clarabel")
 SESSION_VERSION = 1
 PREVIEW_AFTER = 0.2                # seconds: a slower exact solve is previewed on a coarse proxy first
 PREVIEW_FACES = 40_000             # meshes with more faces get a coarse proxy for previews
