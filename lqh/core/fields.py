@@ -43,8 +43,8 @@ FALLBACK_MAX_ITER = 20_000
 
 #: A backend's own KKT residual above ``CONFIRM_BELOW * tol`` is re-measured on the whole mesh.
 #: The largest disagreement seen between a backend's measure and the whole mesh's is a third
-#: (9.1e-10 against 1.21e-9, summed in another order): a margin of 4. (It was 0.01, which made
-#: the whole-mesh product run on most exact-path drag steps, whose ends certify at 5e-9 to 5e-8.)
+#: (9.1e-10 against 1.21e-9, summed in another order): a margin of 4. A much smaller threshold
+#: would re-measure most exact-path drag steps, whose ends certify at 5e-9 to 5e-8.
 CONFIRM_BELOW = 0.25
 
 def _above_tol(out, tol):

@@ -341,8 +341,8 @@ class GroupSolver:
                     # stalled again: the inexact Newton steps keep undoing the block steps on
                     # those rows (CG's residual test is dominated by the large rows). From now on
                     # Newton leaves them alone and they move by block steps only: each of the two
-                    # lowers the objective, so the alternation converges (the horse drag above,
-                    # at lam 2200, step 17: a 6-row cluster held KKT 5.8 for 200 steps, now 56)
+                    # lowers the objective, so the alternation converges (without this, in the
+                    # horse drag above at lam 2200, a 6-row cluster held KKT 5.8 for 200 steps)
                     bad = S[rows > 0.5 * tol]
                     frozen = bad if frozen is None else np.union1d(frozen, bad)
                 hist = []

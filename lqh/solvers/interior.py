@@ -4,9 +4,8 @@ The active-set method of :mod:`lqh.solvers.local` changes its support by
 about one ring of ``Q``'s pattern per factorisation, and a biharmonic
 support's rim has bands of alternating sign that it settles a few vertices
 at a time: at supports of 5k-20k vertices a cold solve takes hundreds of
-iterations (issue 18). This module replaces that, for cold solves whose
-predicted support is large, by a method whose cost is a fixed, small number
-of factorisations:
+iterations. For cold solves whose predicted support is large, this module
+has a method whose cost is a fixed, small number of factorisations:
 
 1. **Window.** The scaling-law guess of the local solver (a geodesic disk
    per handle at 0.85 of the law's radius) grown ring by ring along the

@@ -419,7 +419,7 @@ class LocalBackend:
             S, s = self._guess(prob)
             r = None
             if interior.SETTINGS.min_guess <= len(S) <= interior.SETTINGS.max_guess_share * len(prob.free):
-                # a large predicted region (issue 18): interior point on a window, then an exact
+                # a large predicted region: interior point on a window, then an exact
                 # polish (lqh.solvers.interior). A guess that covers most of the mesh gains nothing
                 # from a window, and there PDAS from the guess settles in a step or two. If the polish
                 # does not converge, the active-set method starts from the guess: the interior point's
