@@ -55,6 +55,21 @@ class Outcome:
     beyond_floor: float = None   # kkt beyond that floor, when measured (the certificate's measure)
 
 
+class RunResult:
+    """What one run of an exact method ended with: the support ``S``, its signs ``s`` and values ``x``,
+    whether it converged, its status and message, iterations and factorisations, its KKT residual and
+    energy, and the residual's rounding floor and what lies beyond it (when measured)."""
+
+    def __init__(self, S, s, msg="no convergence in the iteration budget"):
+        self.S, self.s, self.x = S, s, np.zeros(len(S))
+        self.converged = False
+        self.status, self.msg = "inaccurate", msg
+        self.it = self.nfact = 0
+        self.kkt = self.energy = None
+        self.floor = None                  # rounding floor of the residual, when measured
+        self.beyond = None                 # residual beyond that floor (kkt when not measured)
+
+
 class CholeskyFactor:
     """A sparse Cholesky factor (CHOLMOD, through ``cholespy``) with SuperLU's ``solve``.
 

@@ -51,7 +51,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from lqh.core.energy import rounding_gamma
-from lqh.solvers.base import CholeskyFactor, splu_spd
+from lqh.solvers.base import CholeskyFactor, RunResult, splu_spd
 from lqh.solvers.kernels import K
 
 _CVX = []
@@ -313,17 +313,12 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
 
 
 # ----- the exact polish ------------------------------------------------------------------------
-class LargeResult:
-    """What a large-region solve ended with (the fields the local solver's results carry)."""
+class LargeResult(RunResult):
+    """What a large-region solve ended with: a :class:`~lqh.solvers.base.RunResult`, plus the interior
+    point's and the polish's iterations and the windows it used."""
 
     def __init__(self, S, s):
-        self.S, self.s, self.x = S, s, np.zeros(len(S))
-        self.converged = False
-        self.status, self.msg = "inaccurate", "large-region solve: no convergence in the iteration budget"
-        self.it = self.nfact = 0
-        self.kkt = self.energy = None
-        self.floor = None                  # rounding floor of the residual, when measured
-        self.beyond = None                 # residual beyond that floor (kkt when not measured)
+        super().__init__(S, s, "large-region solve: no convergence in the iteration budget")
         self.ipm_iterations = 0
         self.polish_iterations = 0
         self.windows = []

@@ -83,7 +83,7 @@ from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs
 from lqh.solvers._kernels_np import gather, positions   # the index-set helpers both kernel versions share
 from lqh.core.energy import rounding_gamma
 from lqh.solvers.kernels import K
-from lqh.solvers.base import CholeskyFactor, Outcome, factor_spd
+from lqh.solvers.base import CholeskyFactor, Outcome, RunResult, factor_spd
 from lqh.solvers.homotopy import ExactPath, PathAborted
 from lqh.solvers import interior
 from lqh.solvers.settings import LocalSettings
@@ -245,19 +245,6 @@ def _kkt(g, Sl, s, lw, viol):
     support (window positions ``Sl``, signs ``s``) and the violations ``viol`` off it, relative to ``lam w``."""
     stat = np.abs(g[Sl] + lw[Sl] * s) / lw[Sl]
     return float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
-
-
-class _RunResult:
-    """What one PDAS run ended with."""
-
-    def __init__(self, S, s):
-        self.S, self.s, self.x = S, s, np.zeros(len(S))
-        self.converged = False
-        self.status, self.msg = "inaccurate", "no convergence in the iteration budget"
-        self.it = self.nfact = 0
-        self.kkt = self.energy = None
-        self.floor = None                  # rounding floor of the residual, when measured
-        self.beyond = None                 # residual beyond that floor (kkt when not measured)
 
 
 class LocalBackend:
@@ -597,7 +584,7 @@ class LocalBackend:
 
     @staticmethod
     def _over_budget(S, s, it, nfact):
-        r = _RunResult(S, s)
+        r = RunResult(S, s)
         r.status, r.msg, r.it, r.nfact = "over budget", "the warm solve spent a cold solve's work", it, nfact
         return r
 
@@ -642,7 +629,7 @@ class LocalBackend:
         kkt = energy = None
         x = np.zeros(0)
         win = None
-        res = _RunResult(S, s)
+        res = RunResult(S, s)
         last_changes = np.inf
         while it < max_iter or (safe and it < self.settings.fs_iter):
             if budget is not None and self._cost(it, nfact) > budget:
@@ -816,7 +803,7 @@ class LocalBackend:
         kkt = _kkt(2.0 * y, Sl, s, lw, viol)
         if not kkt <= self.settings.end_margin * tol:
             return None
-        r = _RunResult(S, s)
+        r = RunResult(S, s)
         r.x, r.converged, r.status, r.msg, r.it = x, True, "solved", "", 1
         r.kkt = kkt
         r.energy = float(np.dot(uW, y)) + prob.lam * (l1 + absC)
