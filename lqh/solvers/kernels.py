@@ -81,7 +81,8 @@ def load_compiled():
     use("numba")
 
 
-_COMPILE = ("import sys; from lqh.solvers import _kernels; _kernels.warm_up()")
+# the child lowers its own priority (a preexec_fn would run in a forked copy of this threaded process)
+_COMPILE = ("import os\nif hasattr(os, 'nice'): os.nice(10)\nfrom lqh.solvers import _kernels\n_kernels.warm_up()")
 
 
 def compile_in_background(done=None):
@@ -102,9 +103,7 @@ def compile_in_background(done=None):
             pass                                    # the user chose; nothing to switch
         else:
             try:
-                nice = getattr(os, "nice", None)
-                p = subprocess.run([sys.executable, "-c", _COMPILE], capture_output=True, timeout=600,
-                                   preexec_fn=(lambda: nice(10)) if nice else None)
+                p = subprocess.run([sys.executable, "-c", _COMPILE], capture_output=True, timeout=600)
                 if p.returncode == 0:
                     load_compiled()
                     impl = "numba"
