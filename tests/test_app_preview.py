@@ -59,3 +59,22 @@ def test_a_newer_edit_cancels_a_previewed_exact_solve(worker):
         replies.append(worker.replies.get(timeout=300))
     assert time.monotonic() - t0 < 60
     assert all(r.request.id == newer for r in replies), [r.request.id for r in replies]   # no stale exact reply
+
+
+def test_whether_a_solve_is_previewed_does_not_depend_on_the_clock(worker, monkeypatch):
+    """The decision counts the last solve's support, not its seconds: with a clock that runs 1000 s per
+    reading (a very busy machine), a small region known from its last solve is still not previewed."""
+    import lqh.app.state as state
+    clock = [0.0]
+
+    def slow():
+        clock[0] += 1000.0
+        return clock[0]
+    monkeypatch.setattr(state.time, "perf_counter", slow)
+    worker.submit(request(11, (0.0, 0.01, 0.0), 0.02))
+    r = worker.replies.get(timeout=300)
+    if r.preview:                       # the first solve of a new handle: its size is not known yet
+        r = worker.replies.get(timeout=300)
+    assert r.stats["solve_seconds"] >= 1000              # the solve "took" ages by this clock
+    worker.submit(request(11, (0.0, 0.012, 0.0), 0.02))
+    assert not worker.replies.get(timeout=300).preview

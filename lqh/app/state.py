@@ -34,7 +34,7 @@ from lqh.solvers import kernels
 
 DEFAULT_MESH = "blob.obj"          # a demo mesh (lqh.core.demo), generated into the cache when absent
 SESSION_VERSION = 1
-PREVIEW_AFTER = 0.2                # seconds: a slower exact solve is previewed on a coarse proxy first
+PREVIEW_SUPPORT = 3000             # an exact solve whose region is this large is previewed on a coarse proxy first
 PREVIEW_FACES = 40_000             # meshes with more faces get a coarse proxy for previews
 
 
@@ -586,10 +586,10 @@ class SolverWorker:
         self.stage = None                  # (what the set-up is doing, since when)
         self._boundary = None              # (support, boundary_indices, inside ids) of the last reply
         self._current = (None, 0.0)
-        self.preview_after = PREVIEW_AFTER  # an exact solve expected to take longer than this is previewed
+        self.preview_support = PREVIEW_SUPPORT   # a solve expected to move this many vertices is previewed
         self._proxy = None                  # lqh.deform.preview.CoarseProxy, once built
         self._proxy_job = None              # (job, box) building it in a process of its own
-        self._exact_seconds = {}            # a request's key (see _solve) -> its last exact solve's time
+        self._exact_support = {}            # a request's key (see _solve) -> its last exact solve's support size
         self._previewed = False             # the running solve was previewed: a newer edit cancels it
         self._thread = threading.Thread(target=self._run, name="lqh-solver", daemon=True)
         self._thread.start()
@@ -667,7 +667,7 @@ class SolverWorker:
         """Build the coarse proxy for previews in a process of its own, for meshes of over PREVIEW_FACES
         faces (smaller ones solve large regions fast enough)."""
         from lqh.deform.preview import CoarseProxy
-        if len(self.mesh.F) > PREVIEW_FACES and self.preview_after < float("inf"):
+        if len(self.mesh.F) > PREVIEW_FACES:
             self._proxy_job = run_in_process(CoarseProxy.build_parts, self.mesh.V, self.mesh.F, name="lqh-proxy")
 
     @property
@@ -686,10 +686,12 @@ class SolverWorker:
 
     def _preview(self, req, key):
         """The coarse proxy's deformation for ``req``, when its exact solve is expected to be slow: the
-        last exact solve with the same ``key`` (the same request but for the drag) took longer than
-        ``preview_after``, or there was none yet. None otherwise (or while the proxy is not built)."""
+        last exact solve with the same ``key`` (the same request but for the drag) moved at least
+        ``preview_support`` vertices, or there was none yet. A count, not a time: whether a solve is
+        previewed (and so cancellable) does not depend on how busy the machine is. None otherwise
+        (or while the proxy is not built)."""
         e, p = req.edit, req.params
-        if p.mode == "global" or not e.handles or self._exact_seconds.get(key, float("inf")) <= self.preview_after:
+        if p.mode == "global" or not e.handles or self._exact_support.get(key, self.preview_support) < self.preview_support:
             return None
         proxy = self._ready_proxy()
         if proxy is None:
@@ -779,7 +781,7 @@ class SolverWorker:
             res = d.deform(lam=p.lam, mode=p.mode, canonical=req.canonical)
         stats = res.summary()
         stats["solve_seconds"] = time.perf_counter() - t0
-        self._exact_seconds[key] = stats["solve_seconds"]
+        self._exact_support[key] = stats["support_size"]
         sup = res.support
         mag = np.zeros(len(res.U))
         mag[sup] = np.sqrt((res.U[sup] ** 2).sum(axis=1))     # the work follows the support
