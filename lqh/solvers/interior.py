@@ -84,7 +84,9 @@ class LargeRegionSettings:
         that covers more gains nothing from a window (the window would be the
         mesh), and the active-set method from the guess settles in a step or two
         there (the camel head at lam 1, the whole mesh in the support: 1
-        iteration, against 59 after the interior point's signs).
+        iteration, against 59 after the interior point's signs). At 0.6 the horse at
+        radius 0.5 (24k of 48k vertices) fell to the active-set method: 975
+        iterations, 43 s, against 26 iterations, 12 s through this method.
     window_size : the interior point's window is the guess grown ring by ring
         (mesh edges) to this many times the guess's size. The guess is a disk
         of 0.85 times the scaling law's radius, so about 0.7 of the support
@@ -104,7 +106,7 @@ class LargeRegionSettings:
     """
 
     min_guess: int = 1500
-    max_guess_share: float = 0.6
+    max_guess_share: float = 0.9
     window_size: float = 1.75
     regrow_size: float = 1.5
     margin: int = 3
