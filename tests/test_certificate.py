@@ -212,3 +212,21 @@ def test_the_large_region_method_certifies_at_the_floor_too(monkeypatch):
     assert calls and res.status == "solved" and res.solver == "local" and res.certified_by_floor
     np.testing.assert_array_equal(res.support, ref.support)
     np.testing.assert_allclose(res.u, ref.u, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("canonical", [False, True])
+def test_a_deformation_at_the_floor_is_solved(mask_case, canonical):
+    """The deformer takes the field's certificate, floor included: a field-mode drag at lam = 1 on
+    the mask is the scalar field above times the offset, "solved" and certified by the floor (the
+    canonical finish re-measures the re-solved field with the same certificate)."""
+    from lqh.deform.deformer import Deformer
+    V, F, field, h, res = mask_case
+    d = Deformer(V, F, mode="field")
+    d.set_handles([[h]])
+    offset = np.array([0.0, 0.0, 0.05])[: V.shape[1]]
+    d.move(0, offset)
+    out = d.deform(lam=1.0, canonical=canonical)
+    assert out.status == "solved" and out.ok and out.certified_by_floor
+    assert out.kkt_residual > 1e-6                          # what the classic test alone refuses
+    assert out.summary()["certified_by_floor"] is True
+    np.testing.assert_allclose(out.U, np.outer(res.u, offset), atol=1e-9 * np.abs(offset).max())

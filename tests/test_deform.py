@@ -407,3 +407,32 @@ def test_radius_control_stops_at_a_jump_of_the_extent_without_bisecting_it_to_no
     assert r.status == "solved"
     assert abs(r.radius - 0.2367) < 5e-4 and r.solves <= 10, (r.radius, r.solves)
     assert "closest this mesh allows" in r.message
+
+
+def test_radius_control_keeps_the_closest_certified_step_and_says_why_it_stopped(monkeypatch):
+    """A search step whose solve is not certified ends the search: the result is the closest certified
+    step (here the first), not the uncertified one, and the message names the stop instead of blaming
+    the mesh. (Found on the horse at radius 0.5: a second, uncertified step was returned as the answer.)"""
+    from lqh.core.fields import LocalizedField
+    V, F = lqh.icosphere(4)
+    real = LocalizedField.solve
+    calls = []
+
+    def second_fails(self, *args, **kwargs):
+        res = real(self, *args, **kwargs)
+        calls.append(res.status)
+        if len(calls) == 2:
+            res.status, res.message = "inaccurate", "planted failure"
+        return res
+
+    monkeypatch.setattr(LocalizedField, "solve", second_fails)
+    d = Deformer(V, F, mode="grouped").set_handles([[0]])
+    r = d.deform(offsets=[[0.0, 0.0, 0.05]], radius=0.6)
+    assert len(calls) == 2, calls                       # the first step misses 0.6 by more than 2%
+    assert r.status == "solved" and r.solves == 2
+    assert "radius control stopped where the next step's solve was inaccurate (planted failure)" in r.message
+    monkeypatch.setattr(LocalizedField, "solve", real)
+    one = Deformer(V, F, mode="grouped").set_handles([[0]])
+    first = one.deform(offsets=[[0.0, 0.0, 0.05]], lam=r.lam)
+    # the answer is the first step's field (its lam, through lam -> scalar lam, to the last bits)
+    np.testing.assert_allclose(first.U, r.U, rtol=1e-12, atol=1e-15)

@@ -100,6 +100,8 @@ class DeformResult:
     extent : largest distance from the handle centroid to a moved vertex.
     radius : ``extent`` as a fraction of the bounding-box diagonal.
     solves : number of field solves this call made (0 when a cached field was reused).
+    certified_by_floor : a part is certified only with the rounding floor of its residual
+        (docs/method.md §3): its ``kkt_residual`` is above ``tol`` by what rounding explains.
     """
 
     V: np.ndarray
@@ -119,6 +121,7 @@ class DeformResult:
     solver: str
     message: str = ""
     target_radius: float = None
+    certified_by_floor: bool = False
 
     @property
     def ok(self):
@@ -138,8 +141,8 @@ class DeformResult:
                 "support_size": int(len(self.support)), "moved_vertices": self.moved_vertices,
                 "max_displacement": self.max_displacement, "kkt_residual": self.kkt_residual,
                 "kkt_residuals": self.kkt_residuals, "status": self.status, "solver": self.solver,
-                "iterations": self.iterations, "solves": self.solves, "solve_seconds": self.solve_seconds,
-                "message": self.message}
+                "certified_by_floor": self.certified_by_floor, "iterations": self.iterations,
+                "solves": self.solves, "solve_seconds": self.solve_seconds, "message": self.message}
 
 
 @dataclass
@@ -151,6 +154,7 @@ class _Part:
     solver: str
     message: str = ""
     rows: np.ndarray = None      # sorted vertices this part moves (None: unknown, read off U)
+    by_floor: bool = False       # certified only with the rounding floor (lqh.core.energy.Certificate)
 
 
 def _rows(parts):
@@ -222,6 +226,7 @@ class Deformer:
         # (key, mode, values, R) -> the scalar lam a canonical search found: that search starts from
         # the first guess and every step is a canonical field, so its answer depends on the key alone
         self._canonical_radius = None
+        self._search_note = ""          # why the last radius search stopped early (set by _search)
 
     # -- setting up the edit ------------------------------------------
     def set_handles(self, groups, fixed=None):
@@ -331,6 +336,7 @@ class Deformer:
         DeformResult
         """
         self._canonical = bool(canonical)
+        self._search_note = ""          # why a radius search stopped early (set by _search)
         try:
             return self._deform(lam, radius, absolute, offsets, rotations, mode)
         finally:
@@ -370,8 +376,8 @@ class Deformer:
         if target is not None:
             res.target_radius = target / self.diagonal if self.diagonal else None
             if abs(res.extent - target) > 0.05 * target:
-                res.message = (res.message + "; " if res.message else "") + (
-                    f"radius {res.radius:.4g} is the closest this mesh allows to {res.target_radius:.4g}")
+                why = self._search_note or f"the closest this mesh allows to {res.target_radius:.4g}"
+                res.message = (res.message + "; " if res.message else "") + f"radius {res.radius:.4g}: {why}"
         return res
 
     def _radius_length(self, radius, absolute):
@@ -396,12 +402,14 @@ class Deformer:
         field.should_stop = self.should_stop
         fixed = self.fixed if len(self.fixed) else None
         res = field.solve(self.handle_vertices(), values, lam, fixed, tol=self.tol)
-        u, kkt = res.u, res.kkt_residual
+        u, kkt, status, by_floor = res.u, res.kkt_residual, res.status, res.certified_by_floor
         if self._canonical and res.ok:
-            u, kkt = self._exact_on_support(field.problem(self.handle_vertices(), values, lam, fixed, tol=self.tol), u)
+            u, cert = self._exact_on_support(field.problem(self.handle_vertices(), values, lam, fixed, tol=self.tol), u)
+            kkt, by_floor = cert.residual, cert.by_floor(self.tol)
+            if not cert.certifies(self.tol):
+                status = "inaccurate"
         rows = np.asarray(res.support, dtype=np.int64)
-        return u, _Part(res.status if kkt <= self.tol else "inaccurate", kkt, res.iterations, res.solver, res.message,
-                        rows)
+        return u, _Part(status, kkt, res.iterations, res.solver, res.message, rows, by_floor)
 
     @staticmethod
     def _exact_on_support(prob, u):
@@ -410,14 +418,15 @@ class Deformer:
         The optimum is determined by its support and signs; solving that
         system afresh (:func:`lqh.solvers.base.polish_support`: sorted
         indices, one SuperLU) gives the same bits whatever path the solver
-        took to find the support. Returns ``(u, whole-mesh KKT residual)``.
+        took to find the support. Returns ``(u, its whole-mesh
+        lqh.core.energy.Certificate)``.
         """
-        from lqh.core.energy import kkt_residual
+        from lqh.core.energy import floor_operators, kkt_certificate
         from lqh.solvers.base import polish_support
         out = polish_support(prob, u, u[prob.free] == 0)
         if np.any(np.sign(out[prob.free]) != np.sign(u[prob.free])):
             out = u                                  # not this support's optimum after all: keep u
-        return out, kkt_residual(prob.Q, prob.w, prob.lam, out, prob.free)
+        return out, kkt_certificate(prob.Q, prob.w, prob.lam, out, prob.free, *floor_operators(prob.Q, prob.E))
 
     def _reduction(self, mode):
         """For modes that reduce to one scalar field: (direction or per-vertex vectors, values, size)."""
@@ -477,7 +486,7 @@ class Deformer:
         phi, part, solved = self._phi(mode, q, lam_s)
         if not np.any(vec):                              # field mode, not dragged yet: nothing moves
             part = _Part(part.status, part.kkt, part.iterations, part.solver, part.message,
-                         np.zeros(0, dtype=np.int64))
+                         np.zeros(0, dtype=np.int64), part.by_floor)
         return _spread(n, part.rows, phi, vec), [part], int(solved)
 
     def _phi(self, mode, q, lam_s):
@@ -640,7 +649,13 @@ class Deformer:
         return total
 
     def _search(self, solve, s, R, r_h, k):
-        """Power-law steps on ``s`` inside a bracket until the extent is within 2% of R."""
+        """Power-law steps on ``s`` inside a bracket until the extent is within 2% of R.
+
+        Returns ``((error, s, U, parts), solves)`` for the closest certified step (or the
+        first step, when none is). A step whose solve is not certified ends the search;
+        ``self._search_note`` then says so (empty otherwise).
+        """
+        self._search_note = ""
         lo = hi = None                 # lo: extent too big (lam too small); hi: extent too small
         best, total = None, 0
         for _ in range(40):
@@ -648,9 +663,15 @@ class Deformer:
             total += solves
             e = self.extent(U, _rows(parts))
             err = abs(e - R) / R
-            if best is None or err < best[0]:
+            ok = all(_ok(p.status) for p in parts)
+            if best is None or (ok and err < best[0]):
                 best = (err, s, U, parts)
-            if err <= 0.02 or any(not _ok(p.status) for p in parts):
+            if not ok and best[1] != s:
+                why = "; ".join(p.message for p in parts if p.message)
+                status = max((p.status for p in parts), key=_STATUS_ORDER.index)
+                self._search_note = f"radius control stopped where the next step's solve was {status}" + (
+                    f" ({why})" if why else "")
+            if err <= 0.02 or not ok:
                 break
             if e > R:
                 lo = s if lo is None else max(lo, s)
@@ -690,4 +711,5 @@ class Deformer:
                             kkt_residual=float(max(p.kkt for p in parts)), kkt_residuals=[p.kkt for p in parts],
                             extent=ext, radius=ext / self.diagonal if self.diagonal else 0.0, seconds=seconds,
                             solve_seconds=seconds, iterations=int(sum(p.iterations for p in parts)),
-                            solves=solves, solver=", ".join(solvers), message=msg)
+                            solves=solves, solver=", ".join(solvers), message=msg,
+                            certified_by_floor=status in ("solved", "solved_fallback") and any(p.by_floor for p in parts))
