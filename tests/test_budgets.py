@@ -150,6 +150,28 @@ def test_the_fallback_replaces_the_local_field_only_when_its_residual_is_lower(s
     assert res.solver.startswith("osqp (fallback") != local_better
 
 
+def test_no_fallback_above_its_mesh_size(sphere, monkeypatch):
+    """Above FALLBACK_MAX_FREE free vertices the whole-mesh OSQP fallback is not run (found on the
+    horse, 48k vertices: 20,000 OSQP iterations ended at KKT 2e6, far from the optimum): the local
+    field is reported with its own residual and a message that says why no fallback ran. At or
+    below the size the fallback runs as before."""
+    import lqh.core.fields
+    V, F = sphere
+    ref = lqh.LocalizedField(V, F).solve([0], [1.0], 3e4)
+    monkeypatch.setattr(LocalBackend, "solve", _short_of_tol(LocalBackend.solve, 1.0 + 1e-4))
+    calls = []
+    monkeypatch.setattr(OSQPBackend, "solve", lambda self, prob: calls.append(1) or Outcome(
+        ref.u.copy(), 10, "solved", "", kkt=ref.kkt_residual))
+    free = len(V) - 1
+    monkeypatch.setattr(lqh.core.fields, "FALLBACK_MAX_FREE", free - 1)
+    res = lqh.LocalizedField(V, F).solve([0], [1.0], 3e4)
+    assert not calls and res.status == "inaccurate" and res.solver == "local"
+    assert f"no OSQP fallback on {free:,} free vertices" in res.message
+    monkeypatch.setattr(lqh.core.fields, "FALLBACK_MAX_FREE", free)
+    res = lqh.LocalizedField(V, F).solve([0], [1.0], 3e4)
+    assert calls == [1] and res.status == "solved_fallback"
+
+
 def test_a_bad_warm_start_restarts_cold_once_it_has_spent_a_cold_solve(monkeypatch):
     """Warm is never slower than cold by more than the cold solve itself: a deliberately bad warm start
     (the optimum with its signs and values reversed, and lam 10% away) spends the last cold solve's

@@ -229,3 +229,28 @@ def test_a_guess_covering_most_of_the_mesh_is_solved_by_the_active_set_method(la
     res = LocalizedField(m.V, m.F).solve([0], [1.0], lam)
     assert res.status == "solved" and res.iterations <= 3, (res.status, res.iterations)
     assert len(res.support) == len(m.V)
+
+
+def test_a_guess_covering_most_of_the_mesh_that_overshoots_the_support():
+    """The horse (48,485 vertices) at a lam where the scaling-law guess covers over 90% of the free
+    vertices, yet the support is about two thirds of the mesh (found through `lqh deform horse.ply
+    --radius 0.5`): the active-set method's few steps from the guess do not settle it, the interior
+    point on the whole mesh does. Before, the active-set method ran 1,116 iterations to an
+    uncertified field. Checked by the whole-mesh certificate, recomputed here."""
+    from conftest import shared_mesh
+    from lqh.core.energy import kkt_certificate
+    import lqh
+    m = lqh.read_mesh(shared_mesh("horse.ply"))
+    field = LocalizedField(m.V, m.F)
+    lam = 471.95486691802387
+    backend = field.backend("local")
+    prob = field.problem([100], [1.0], lam)
+    backend._bind(prob)
+    guess, _ = backend._guess(prob)
+    assert len(guess) > interior.SETTINGS.max_guess_share * len(prob.free)
+    res = field.solve([100], [1.0], lam)
+    assert res.status == "solved" and res.solver == "local", res.message
+    assert 0.5 * len(m.V) < len(res.support) < 0.8 * len(m.V)
+    assert res.iterations < 60
+    cert = kkt_certificate(prob.Q, prob.w, prob.lam, res.u, prob.free)
+    assert cert.certifies(prob.tol)

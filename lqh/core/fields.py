@@ -41,6 +41,12 @@ from lqh.solvers.base import Problem, splu_spd
 #: same answer on an idle and on a loaded machine.
 FALLBACK_MAX_ITER = 20_000
 
+#: The fallback runs on meshes of at most this many free vertices. OSQP works on the whole mesh,
+#: an iteration costs time in proportion to it, and on larger meshes its budget ran out far from
+#: the optimum in every case tried: above this size an uncertified local field is reported as it
+#: is rather than after the fallback's whole budget.
+FALLBACK_MAX_FREE = 20_000
+
 #: A backend's own KKT residual above ``CONFIRM_BELOW * tol`` is re-measured on the whole mesh.
 #: The largest disagreement seen between a backend's measure and the whole mesh's is a third
 #: (9.1e-10 against 1.21e-9, summed in another order): a margin of 4. A much smaller threshold
@@ -263,7 +269,10 @@ class LocalizedField:
             status = out.status = "inaccurate"      # never report an uncertified field as solved
             out.message = _above_tol(out, prob.tol)
 
-        if status != "solved" and name in ("auto", "local"):
+        if status != "solved" and name in ("auto", "local") and len(prob.free) > FALLBACK_MAX_FREE:
+            out.message = (f"{out.message}; " if out.message else "") + (
+                f"no OSQP fallback on {len(prob.free):,} free vertices (above {FALLBACK_MAX_FREE:,})")
+        elif status != "solved" and name in ("auto", "local"):
             if "osqp_fallback" not in self._backends:
                 from lqh.solvers.osqp_backend import OSQPBackend
                 self._backends["osqp_fallback"] = OSQPBackend(max_iter=FALLBACK_MAX_ITER)   # never hang

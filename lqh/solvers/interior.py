@@ -80,13 +80,13 @@ class LargeRegionSettings:
     min_guess : a cold solve takes this method when the scaling-law guess
         (the local solver's first support guess) has at least this many
         vertices; below it the active-set method is as fast or faster.
-    max_guess_share : ... and at most this share of the free vertices. A guess
-        that covers more gains nothing from a window (the window would be the
-        mesh), and the active-set method from the guess settles in a step or two
-        there (the camel head at lam 1, the whole mesh in the support: 1
-        iteration, against 59 after the interior point's signs). At 0.6 the horse at
-        radius 0.5 (24k of 48k vertices) fell to the active-set method: 975
-        iterations, 43 s, against 26 iterations, 12 s through this method.
+    max_guess_share : a guess covering more than this share of the free
+        vertices is first given ``settle_iter`` active-set steps from the guess
+        itself. Where the support is the whole mesh they settle it (the
+        interior point's signs there are worse than the guess's); where the
+        guess overshoots a large support that is not the whole mesh, they do
+        not, and this method takes over on the whole mesh.
+    settle_iter : the number of those steps.
     window_size : the interior point's window is the guess grown ring by ring
         (mesh edges) to this many times the guess's size. The guess is a disk
         of 0.85 times the scaling law's radius, so about 0.7 of the support
@@ -107,6 +107,7 @@ class LargeRegionSettings:
 
     min_guess: int = 1500
     max_guess_share: float = 0.9
+    settle_iter: int = 5
     window_size: float = 1.75
     regrow_size: float = 1.5
     margin: int = 3

@@ -404,19 +404,27 @@ class LocalBackend:
             self._ep = None
             self._reset_probe()
             S, s = self._guess(prob)
-            r = None
-            if interior.SETTINGS.min_guess <= len(S) <= interior.SETTINGS.max_guess_share * len(prob.free):
-                # a large predicted region: interior point on a window, then an exact
-                # polish (lqh.solvers.interior). A guess that covers most of the mesh gains nothing
-                # from a window, and there PDAS from the guess settles in a step or two. If the polish
-                # does not converge, the active-set method starts from the guess: the interior point's
-                # signs are then what failed (on the camel head at lam 0.1, with a support of the whole
-                # mesh, PDAS from them ran out of its 5,000 iterations; from the guess it converges).
+            r, ls, unsettled = None, interior.SETTINGS, None
+            if len(S) >= ls.min_guess and len(S) > ls.max_guess_share * len(prob.free):
+                # a guess covering most of the mesh: a window would be the mesh, and where the
+                # support is the whole mesh PDAS from the guess settles in a step or two. It gets
+                # ls.settle_iter steps; where the guess overshoots a support that is large but not
+                # the whole mesh, it does not settle, and the interior point takes over.
+                r = self._run(prob, S, s, p, lam, nzC, ls.settle_iter, safe_ok=False, certify=True)
+                if r.status != "solved":
+                    unsettled, r = r, None
+            if r is None and len(S) >= ls.min_guess:
+                # a large predicted region: interior point on a window (the whole mesh when the guess
+                # covers most of it), then an exact polish (lqh.solvers.interior). If the polish does
+                # not converge, the active-set method starts from the guess: the interior point's
+                # signs are then what failed.
                 big = interior.solve_cold(prob, S, self._is_free, self._pm, nzC, should_stop=self.should_stop)
                 if big.kkt is not None:
                     r = big      # certified, or converged short of tol (as _run reports an ill-conditioned system)
             if r is None:
                 r = self._run(prob, S, s, p, lam, nzC, self.settings.max_iter, safe_ok=True, certify=True)
+            if unsettled is not None:           # the short run this result replaces is part of the cold work
+                r.it, r.nfact = r.it + unsettled.it, r.nfact + unsettled.nfact
             self._cold_cost = self._cost(r.it, r.nfact)
             if self.restarted_cold:
                 r.it, r.nfact = r.it + spent.it, r.nfact + spent.nfact
