@@ -1,17 +1,17 @@
 """Compiled (numba) kernels for the local solver's inner loop.
 
 A warm solve is a few tens of PDAS iterations on a ~1k-vertex support, and
-each iteration is two triangular solves (~0.1 ms each) plus bookkeeping over
-index sets: positions of one sorted set in another, scatters, a window-sized
-product with Q, the violation test. In numpy that bookkeeping is some 150
-calls, each a separate pass, and it cost twice the solves (py-spy on a horse
-drag). Each kernel here fuses one such group into a single pass. All sets are
-sorted unique int64 arrays, and every kernel is O(size of its arguments),
-never O(n).
+each iteration is two triangular solves plus bookkeeping over index sets:
+positions of one sorted set in another, scatters, a window-sized product with
+Q, the violation test. In numpy that bookkeeping is some 150 calls, each a
+separate pass, and a profile of a horse drag finds it outweighing the solves.
+Each kernel here fuses one such group into a single pass. All sets are sorted
+unique int64 arrays, and every kernel is O(size of its arguments), never O(n).
 
 The kernels are compiled on first use and cached on disk (``cache=True``);
-:func:`warm_up` compiles them all on a tiny problem, which the app runs on
-its worker thread at start-up.
+:func:`warm_up` compiles them all on a tiny problem, which
+:func:`lqh.solvers.kernels.load_compiled` runs, and the background compile of
+:func:`lqh.solvers.kernels.compile_in_background` in a child process.
 """
 from __future__ import annotations
 

@@ -1,8 +1,8 @@
 """numpy versions of the kernels in :mod:`lqh.solvers._kernels`, with the same meaning.
 
 Short-lived processes (the one-shot ``lqh field|deform|merge|figures``
-commands) use these: loading numba and its cached kernels costs ~1.5 s per
-process, more than it saves over a solve or two. They are also the
+commands) use these: loading numba and its cached kernels, once per process,
+costs more than it saves over a solve or two (README, "Kernels"). They are also the
 reference the compiled kernels are tested against (tests/test_kernels.py).
 """
 from __future__ import annotations

@@ -75,12 +75,10 @@ class CholeskyFactor:
 
     Its triangular solves are 2-2.5x faster than SuperLU's on the support
     systems here, but building it costs 1.5-3x more (CHOLMOD orders by nested
-    dissection; measured on 1k-2.5k biharmonic supports: 0.054-0.07 against
-    0.13-0.17 ms a column in blocks of 8, 11-26 against 7-12 ms a
-    factorisation). So it pays where one factor serves many solves: the base
-    of a warm drag, which lasts several steps and gets tens of border columns
-    each step, and the rotation solver's preconditioner. :func:`factor_spd`
-    picks it for those. (A matrix CHOLMOD finds not positive definite makes it
+    dissection; the measurements are in the README, "Factorisations"). So it
+    pays where one factor serves many solves: the base of a warm drag, which
+    lasts several steps and gets tens of border columns each step, and the
+    rotation solver's preconditioner. :func:`factor_spd` picks it for those. (A matrix CHOLMOD finds not positive definite makes it
     print a warning on stdout, which cholespy does not let us silence; the
     support systems are principal submatrices of Q short of a whole
     component, so positive definite.)
@@ -131,9 +129,10 @@ def factor_spd(A, many_solves=False):
 def splu_spd(A):
     """SuperLU of a symmetric positive definite matrix, in symmetric mode.
 
-    Minimum degree on A^T+A with no pivoting is 2-3x faster than the default
-    COLAMD for the Laplacian-like systems here (measured: 5.4 ms against
-    15.5 ms on a 1,066-vertex biharmonic support).
+    The matrices here are symmetric positive definite, so no pivoting is
+    needed and a symmetric ordering (minimum degree on A^T+A) serves: 2-3x
+    faster than the default COLAMD for these Laplacian-like systems (README,
+    "Factorisations").
     """
     return sla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                     options=dict(SymmetricMode=True))
@@ -144,7 +143,8 @@ def polish_support(prob, u_guess, zero_mask):
 
     ``zero_mask`` (k,) marks free vertices judged zero. On the rest the
     stationarity condition ``2 (Q u)_i + lam w_i sign(u_i) = 0`` with the
-    guessed signs is a linear system, solved exactly. Returns the full field.
+    guessed signs is a linear system (docs/method.md §5, step 2), solved
+    exactly. Returns the full field.
     """
     Q, free = prob.Q, prob.free
     S = free[~zero_mask]

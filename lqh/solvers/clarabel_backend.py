@@ -1,6 +1,9 @@
 """Clarabel interior point on the whole mesh: the independent reference.
 
-Same split formulation as the OSQP backend, with the non-negative cone.
+The l1 term is written with the split ``u = a - b``, ``a, b >= 0``, and the
+non-negative cone (the OSQP backend uses the epigraph form; both are the
+whole-mesh references of docs/method.md §5).
+
 Interior-point iterates are never exactly zero, so the support is read off by
 thresholding ``|u|`` at several relative levels; for each, the stationarity
 system on the candidate support is solved exactly and the KKT certificate

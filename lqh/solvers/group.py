@@ -7,7 +7,8 @@ The problem, for a displacement ``U`` with ``D`` columns (2 or 3):
 The l1 norm of the scalar field becomes the sum of vertex norms (the group
 lasso), so the solution has one support for all coordinates and rotating
 the mesh and the handle targets rotates the solution. OSQP cannot express
-the norm (it is a second-order cone); this module solves it exactly.
+the norm (it is a second-order cone); this module solves it exactly
+(docs/method.md §5, "Group lasso").
 
 The KKT certificate, with ``g = 2 Q U`` (rows) and ``lw_i = lam w_i``:
 
@@ -121,8 +122,10 @@ def _pcg(A, M, b, x, rtol, maxiter):
 
 
 def _blocks(Q, S, C, P, pm):
-    """``(Q_SS, Q_SC P)`` for sorted ``S``, by gathering rows (scipy's fancy indexing of the
-    whole-mesh matrix cost 16% of a rotation drag step). ``Q_SS`` is CSR in S's numbering."""
+    """``(Q_SS, Q_SC P)`` for sorted ``S``, by gathering rows: O(|S| and their entries), where
+    scipy's fancy indexing of the whole-mesh matrix fills a column map over all n vertices at
+    every call, and a rotation drag calls this whenever its working set changes. ``Q_SS`` is
+    CSR in S's numbering."""
     QSS, _ = principal_submatrix(Q, S, pm)
     r, c, v = gather(Q.indptr, Q.indices, Q.data, S)
     order = np.argsort(C, kind="stable")
@@ -154,7 +157,7 @@ class GroupSolver:
         # the working set stays (see _newton_step_scalar)
         self._scalar_factor = None   # (working set, factor of 2 Q_SS + diag(lw / ||x||))
         self.precond_maxiter = 300
-        self.cholesky_preconditioner = True   # False: SuperLU (the factor before cholespy)
+        self.cholesky_preconditioner = True   # False: SuperLU
         # while vertices may still enter, minimise on the working set only to this relative
         # gradient; then to tol (saves 3-5 of 13-18 Newton steps per rotation drag step)
         self.loose_tol = 1e-2
@@ -386,9 +389,9 @@ class GroupSolver:
         ``H = 2 Q_SS (x) I + blockdiag(c_i (I - n_i n_i^T))`` with ``c_i = lw_i / ||x_i||``,
         applied without being formed. The preconditioner drops the ``- c_i n_i n_i^T`` part,
         so it is a Kronecker product whose one |S|-sized factorisation serves all D
-        coordinates (the block LU it replaces is 3|S| unknowns with 9x the entries: 60 ms
-        against 4.4 ms on a 1,100-vertex horse support); it is kept while the working set
-        stays. When CG does not converge, a block LU. Returns ``(d, factorisations)``.
+        coordinates (a block LU of ``H`` would factor 3|S| unknowns with 9x the entries:
+        README, "The group solver"); it is kept while the working set stays. When CG does
+        not converge, a block LU. Returns ``(d, factorisations)``.
         """
         k, D = Nrm.shape
         Qk = (QSS.indptr, QSS.indices, QSS.data)
@@ -400,10 +403,9 @@ class GroupSolver:
         cached = self._scalar_factor
         if cached is None or not np.array_equal(cached[0], S):
             # a fresh factor: the last one restricted to the shared vertices (a diagonal for
-            # the new ones) cost more CG steps than the factorisation saves (horse rotation
-            # drag: 2,824 CG steps and 13 factors against 1,866 and 53; 181 ms against 136 ms)
-            # (a Cholesky factor: it serves tens of preconditioner solves, 66 a factor in a rotation
-            # drag, and its solves are 2-2.5x faster than SuperLU's)
+            # the new ones) would cost more CG steps than the factorisation saves (README, "The
+            # group solver"). A Cholesky factor: it serves tens of preconditioner solves (66 a
+            # factor in a rotation drag), so its faster solves pay for its dearer build
             self._scalar_factor = (S.copy(), factor_spd(2.0 * QSS + sp.diags(c), self.cholesky_preconditioner))
             fresh = 1
         lu = self._scalar_factor[1]

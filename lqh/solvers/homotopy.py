@@ -1,4 +1,4 @@
-"""Exact homotopy for warm solves: the lasso path followed one event at a time.
+"""Exact homotopy for warm solves: the lasso path followed one event at a time (docs/method.md §5).
 
 Along ``theta(t) = (p0, lam0) + t (dp, dlam)`` the optimum is piecewise
 linear in ``t``: on a fixed support and signs, ``x_S(t) = a + t b`` and
@@ -389,7 +389,8 @@ class ExactPath:
         bp = self.bposW[rows]
         X = np.empty((len(rows), 2))
         inb = bp >= 0
-        # (all rows of Z_J y, then the support's: a 2-D fancy index of Z costs ~10x more)
+        # (all rows of Z_J y, then the support's: one column gather and a matrix product, which
+        # beats a 2-D fancy index of Z)
         X[inb] = self.z[bp[inb]] - ((self.base.Z[:, self.J[:k]] @ Y)[bp[inb]] if k else 0.0)
         isA = self.arow[:k] >= 0
         XA = np.zeros((len(win.W), 2))

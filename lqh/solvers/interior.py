@@ -1,5 +1,7 @@
 """Cold solves of large influence regions: an interior point on a window, then an exact polish.
 
+The method of docs/method.md §5, "Large regions".
+
 The active-set method of :mod:`lqh.solvers.local` changes its support by
 about one ring of ``Q``'s pattern per factorisation, and a biharmonic
 support's rim has bands of alternating sign that it settles a few vertices
@@ -38,10 +40,10 @@ The knobs, with their defaults, are the fields of :class:`LargeRegionSettings`.
 
 Factorisations use CHOLMOD through cvxopt when it is installed: its
 symbolic analysis is reused across the interior point's iterations, and its
-supernodal factorisation of these support systems is 2.4-4.2x cheaper
-than SuperLU's and 3.6-5x cheaper than cholespy's (5k and 20k supports on
-a 163k icosphere and the horse), and 4-11x with the analysis kept.
-Without cvxopt, cholespy, then SuperLU, serve, at a higher cost.
+supernodal factorisation of these support systems is several times cheaper
+than SuperLU's or cholespy's, the more so with the analysis kept (README,
+"Large regions"). Without cvxopt, cholespy, then SuperLU, serve, at a
+higher cost.
 """
 from __future__ import annotations
 
@@ -58,8 +60,8 @@ _CVX = []
 
 
 def _cvx():
-    """``(cvxopt, cvxopt.cholmod)`` imported on first use (25 ms, which one-shot commands whose
-    regions are small need not pay), or None when cvxopt is not installed."""
+    """``(cvxopt, cvxopt.cholmod)`` imported on first use (an import that one-shot commands whose
+    regions are small need not pay for), or None when cvxopt is not installed."""
     if not _CVX:
         try:
             import cvxopt
@@ -84,9 +86,10 @@ class LargeRegionSettings:
         that covers more gains nothing from a window (the window would be the
         mesh), and the active-set method from the guess settles in a step or two
         there (the camel head at lam 1, the whole mesh in the support: 1
-        iteration, against 59 after the interior point's signs). At 0.6 the horse at
-        radius 0.5 (24k of 48k vertices) fell to the active-set method: 975
-        iterations, 43 s, against 26 iterations, 12 s through this method.
+        iteration, against 59 after the interior point's signs). A guess of half
+        the mesh still gains from the window: the horse at radius 0.5 (24k of 48k
+        vertices) takes 26 iterations through this method against 975 in the
+        active-set method (README, "Large regions").
     window_size : the interior point's window is the guess grown ring by ring
         (mesh edges) to this many times the guess's size. The guess is a disk
         of 0.85 times the scaling law's radius, so about 0.7 of the support
@@ -231,10 +234,10 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
     Works in Jacobi-scaled variables. Stops when the complementarity gap
     ``mu`` is below 1e-12 of the largest ``lw`` (scaled), or when the sign
     pattern (``a > za``: positive, ``b > zb``: negative, else zero) has held
-    for two iterations below 1e-8. Stopping at 1e-9 / 1e-5 saved 0-2
-    iterations on 3k-17k supports, but on a 43k support left ~10k signs of
-    the rim's faint bands wrong, which the polish did not settle in 40 steps
-    (with the tighter gap it certifies in one).
+    for two iterations below 1e-8. These are tight because of the rim: looser
+    stops (1e-9 / 1e-5) save 0-2 iterations on 3k-17k supports, but on a 43k
+    support leave ~10k signs of the rim's faint bands wrong, which the polish
+    does not settle in 40 steps (with the tighter gap it certifies in one).
 
     Returns ``(signs (k,) in {-1, 0, 1}, iterations, factorisations)``.
     """
@@ -251,7 +254,7 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
     # the pattern's analysis, reused below), split into a, b; multipliers at lam w, so that the
     # dual residuals' sum r1 + r2 = 2 ls - za - zb is zero from the start; then both shifted so
     # that no product a_i za_i is far from the mean. (A uniform start, a = b = 1 and z = max(ls),
-    # spent the first ~15 steps at step lengths 0.005-0.3 on the horse.)
+    # spends the first ~15 steps at step lengths 0.005-0.3 on the horse.)
     fac = SymbolicCholesky(sp.csr_matrix((base, Qs.indices, Qs.indptr), shape=(k, k)))
     u0 = fac.solve(-qs)
     a, b = np.maximum(u0, 0.0), np.maximum(-u0, 0.0)

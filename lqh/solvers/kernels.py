@@ -9,7 +9,7 @@ the same bits (tests/test_kernels.py).
 * Compiled: the exact path's per-event update (:mod:`lqh.solvers._exact_apply`)
   is a Python loop that numba turns into machine code, so warm drags whose
   events are followed one at a time are many times faster (the horse's leg,
-  README "Kernels"); other steps gain 10-20%. Its price is compiling, once
+  README "Kernels"); other steps gain little. Its price is compiling, once
   per machine, and loading numba and the cached kernels in every process.
   :func:`compile_in_background` pays both off the critical path: the
   process serves with numpy until the compiled kernels are ready, then
@@ -88,10 +88,10 @@ _COMPILE = ("import os\nif hasattr(os, 'nice'): os.nice(10)\nfrom lqh.solvers im
 def compile_in_background(done=None):
     """Keep serving with the numpy kernels; switch this process to the compiled ones once they are ready.
 
-    A child process at low priority compiles them into numba's disk cache (a
-    few seconds to load it when it is already there, ~15 s to fill it the
-    first time on a machine), so the compile holds neither this process's
-    GIL nor its core's first claim. Then a daemon thread loads them here and
+    A child process at low priority compiles them into numba's disk cache
+    (filling it, the first time on a machine, takes many times longer than
+    loading it: README, "Kernels"), so the compile holds neither this
+    process's GIL nor its core's first claim. Then a daemon thread loads them here and
     switches. Solves meanwhile run on numpy; switching in the middle of one
     is harmless, since both compute the same bits. If numba is missing or
     the compile fails, the process simply stays on numpy. ``done`` (optional)

@@ -12,8 +12,9 @@ residual and the objective measured in the window are the whole-mesh ones.
 Nothing per solve touches all ``n`` vertices except writing the returned
 field.
 
-The method is a primal-dual active set (PDAS) iteration, which is the
-semismooth Newton method for the l1 problem (Griesse and Lorenz 2008):
+The method (docs/method.md §5) is a primal-dual active set (PDAS) iteration,
+which is the semismooth Newton method for the l1 problem (Griesse and Lorenz
+2008):
 
 1. Guess a support ``S`` with signs ``s``: the previous solve's when warm,
    otherwise a geodesic disk around the handles whose radius comes from the
@@ -88,9 +89,9 @@ from lqh.solvers.homotopy import ExactPath, PathAborted
 from lqh.solvers import interior
 from lqh.solvers.settings import LocalSettings
 
-# Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh.
-# Measured on the unit sphere (docs/method.md §2 data: lam 4.7e4, p 0.3 gives a
-# 0.185 geodesic radius biharmonic; lam 300 gives 0.038 harmonic).
+# Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh (the law: docs/method.md
+# §2, "Scaling law"). Measured on the unit sphere: lam 4.7e4, p 0.3 gives a 0.185 geodesic radius
+# biharmonic; lam 300 gives 0.038 harmonic.
 _RADIUS_LAW = {"biharmonic": (3.7, 4.0), "harmonic": (1.2, 2.0)}
 
 
@@ -132,9 +133,8 @@ def _one_blas_thread():
 
     Every dense operation here is small (SuperLU's supernode kernels on a
     support-sized system, k x k Schur complements), so BLAS threads only add
-    start-up and hand-off costs; on a loaded machine those made a warm solve
-    3-10x slower (measured on 2 shared cores: a 2.6k-support drag step 98 ms
-    with 2 OpenBLAS threads, 33 ms with one).
+    start-up and hand-off costs, and on a loaded machine those outweigh the
+    work they share out (README, "Threads").
     """
     if not _BLAS:
         try:
@@ -385,8 +385,9 @@ class LocalBackend:
                 warm = None
         if warm is not None and len(warm[0]) >= self.settings.warm_max_support:
             # a large region: following the path from the last optimum costs several cold solves
-            # (its rim's sign bands change at every step), so solve cold. (A window around the last
-            # support measured 1.1-1.7x slower than the scaling law's: it is larger than the guess.)
+            # (its rim's sign bands change at every step), so solve cold, from the scaling law's
+            # guess rather than a window around the last support, which is larger than the guess
+            # (LocalSettings.warm_max_support)
             warm = None
         self.restarted_cold = False
         if warm is not None:
@@ -886,7 +887,7 @@ class _SchurLU:
     """LU of the Schur block ``H = M[J, J]`` for the border columns J, itself kept by bordering.
 
     Consecutive PDAS iterations change J by a few columns (k ~ 60-200). Instead
-    of a fresh dense LU each time (0.2 ms at k = 140, 12 of them per drag
+    of a fresh dense LU each time (``O(k^3)``, about a dozen of them per drag
     step), the LU of an earlier ``H0 = M[J0, J0]`` serves ``J = J0 - R + N``
     through the bordered system ``[[H0, M[J0, N], E_R], [M[N, J0], M[N, N], 0],
     [E_R^T, 0, 0]]`` (the multipliers of ``E_R`` free the rows of the removed
@@ -940,8 +941,8 @@ class _SchurLU:
                 if info == 0:
                     self._border = (p, new, (MN0, R, Zb, lub, pivb))
                     return True
-        lu, piv, info = _dgetrf(M[np.ix_(J, J)])        # LAPACK directly: scipy's wrappers cost
-        if info != 0:                                    # ~5-10 us a call more
+        lu, piv, info = _dgetrf(M[np.ix_(J, J)])        # LAPACK directly: this runs every PDAS
+        if info != 0:                                    # iteration, and scipy's wrappers check and copy
             self.J0 = None
             return False
         self.J0, self._lu, self._piv = J.copy(), lu, piv
@@ -1039,8 +1040,8 @@ class _Base:
         self.Kv.append(vals)
         self._Kall = None
         n1 = n0 + k
-        # G[:, new] = K^T Z_new for every column, old and new (scipy's sparse constructors
-        # cost 0.1-0.3 ms a call here)
+        # G[:, new] = K^T Z_new for every column, old and new, by a kernel on K's entries (a scipy
+        # sparse matrix built per call would add its constructor's fixed cost to every new column)
         Gnew = K.kt_times(*self._K_entries(), np.ascontiguousarray(Znew), n1)
         if n1 > len(self._Mbuf):                   # grown by doubling, up to max_columns
             size = max(n1, min(max(2 * n1, 128), self.max_columns))

@@ -1,12 +1,15 @@
 """OSQP on the whole mesh, kept alive across solves for warm starts.
 
-The l1 term is an epigraph, ``|u_i| <= t_i``:
+The l1 term is an epigraph, ``|u_i| <= t_i`` (the whole-mesh baseline of
+docs/method.md §5):
 
     min  1/2 [u;t]^T P [u;t] + q^T [u;t],   P = [[2 Q_FF, 0], [0, 0]],
          q = [2c; lam w],  c = Q_FC p,      s.t.  u - t <= 0 <= u + t.
 
-(The split ``u = a - b`` is the other textbook form; its KKT matrix couples
-``a`` and ``b`` through ``Q`` and factors about 3x slower here.)
+(The split ``u = a - b``, ``a, b >= 0`` is the other textbook form, the one
+the Clarabel backend uses; its quadratic term ``[[Q, -Q], [-Q, Q]]`` couples
+``a`` and ``b`` through ``Q``, where this form's ``P`` holds ``Q`` in one block
+alone, so its KKT matrix is denser and factors slower: README, "Baselines".)
 
 New handle values or a new ``lam`` change only ``q``: an ``update`` plus a
 warm start, never a new set-up (and never a refactorisation). With polishing,
@@ -33,7 +36,7 @@ from lqh.core.energy import floor_operators, kkt_certificate
 from lqh.solvers.base import Outcome, refine_support
 
 _SETTINGS = dict(polishing=True, warm_starting=True, verbose=False, polish_refine_iter=10,
-                 adaptive_rho=True, adaptive_rho_interval=50)    # time_limit: OSQP's default, 1e10 s
+                 adaptive_rho=True, adaptive_rho_interval=50)    # time_limit: OSQP's default, no limit
 
 #: OSQP iterations one solve may take, its attempts together (the direct backend's default).
 MAX_ITER = 150_000
@@ -103,8 +106,8 @@ class OSQPBackend:
                 break
             status = "inaccurate"
             eps *= 1e-2
-            # the budget is for the whole solve, every attempt included (three attempts of a
-            # full budget each made a fallback take three times its limit on armadillo)
+            # the budget is for the whole solve, every attempt included (a full budget per
+            # attempt would let a fallback take several times its limit)
             left = self.max_iter - iters
             if eps < 1e-13 or left <= 0:
                 break

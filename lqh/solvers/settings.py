@@ -3,7 +3,7 @@
 Every number the exact local solver (:mod:`lqh.solvers.local`) and its exact
 path (:mod:`lqh.solvers.homotopy`) use to decide how to spend their work is a
 field here, with its default and what it controls. None of them changes what
-a solve certifies (the KKT certificate decides that, see docs/method.md):
+a solve certifies (the KKT certificate decides that, docs/method.md §3):
 they trade the cost of one solve against another's.
 
 >>> from lqh.solvers.settings import LocalSettings
@@ -34,10 +34,11 @@ class LocalSettings:
         PDAS iterations before a run that has not converged switches to feature-sign
         search (which lowers the energy at every step, so terminates).
     fs_iter : int, 5000
-        Total iterations a run may reach once in feature-sign search, past ``max_iter``.
-        The longest run seen needs 947 (camelhead, paper discretization: a support of
-        8,511 vertices grown from a 763-vertex guess); past the budget the run reports
-        "inaccurate" and the caller falls back to whole-mesh OSQP.
+        Total iterations a run may reach once in feature-sign search, past ``max_iter``:
+        several times what a support grown far from its guess needs (947 for the camel
+        head in the paper discretization, a support of 8,511 vertices grown from a
+        763-vertex guess); past the budget the run reports "inaccurate" and the caller
+        falls back to whole-mesh OSQP.
 
     PDAS steps
     ----------
@@ -48,9 +49,11 @@ class LocalSettings:
         After ``partial_after`` iterations, each PDAS iteration applies only this
         share of its changes (the larger ones). 0: all at once.
     partial_after : int, 4
-        PDAS iterations at full steps before ``partial`` applies. Cold solves, 1k-16k
-        supports: the partial steps halve the time where the rim of a biharmonic
-        support churns; supports that converge in a few iterations are unchanged.
+        PDAS iterations at full steps before ``partial`` applies. A run that has not
+        converged by then is one where the rim of a biharmonic support churns (its sign
+        bands overshoot when all changes apply at once), and partial steps settle it
+        sooner (README, "Cold solves"); supports that converge in a few iterations never
+        reach them.
 
     First guess, windows and factorisations
     ---------------------------------------
@@ -67,10 +70,12 @@ class LocalSettings:
         ``Q_BB^-1 K`` while they fit in ``max_z_bytes``).
     max_new_columns : int, 64
         New border columns one solve may add to a SuperLU base before a fresh factor
-        is cheaper (a factorisation costs as much as 70-100 single-column solves).
+        is cheaper (a factorisation costs as much as 70-100 single-column solves: README,
+        "Factorisations").
     max_new_columns_cholesky : int, 192
-        The same for a Cholesky base (a warm solve's): its columns cost a third as
-        much, its build 1.5-3 times more.
+        The same for a Cholesky base (a warm solve's): its columns are cheaper and its
+        build dearer (:class:`lqh.solvers.base.CholeskyFactor`), so more of them go by
+        before a fresh factor pays.
     max_z_bytes : int, 160 MiB
         Memory the kept columns ``Q_BB^-1 K`` may take (``nb * max_columns`` doubles);
         beyond it they are not kept and the exact path is not used.
@@ -89,9 +94,10 @@ class LocalSettings:
         beyond it (or when a handle changes sign) the solve is cold.
     warm_max_support : int, 4000
         Largest previous support a warm solve follows the path from; from a larger one
-        it solves cold (the large-region method, :mod:`lqh.solvers.interior`). There the
-        path measured 1.7x (a 7k support, lam +10%) to 4-93x (5k-23k) a cold solve, while
-        at 2k-3k a drag step's path is several times cheaper than a cold solve.
+        it solves cold (the large-region method, :mod:`lqh.solvers.interior`). The rim of
+        a large support changes its sign bands at every step, so its path costs more than
+        a cold solve, while a drag step's path from a support of a few thousand vertices
+        costs a fraction of one (README, "Large regions").
     warm_iter : int, 5
         PDAS iterations of one continuation step's corrector.
     path_iter : int, 150
