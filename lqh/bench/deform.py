@@ -20,8 +20,8 @@ Columns: the cold first solve, the median and worst warm step, the events
 per step the warm solves followed one at a time (the exact path of
 :mod:`lqh.solvers.homotopy`; 0 where the batched path sufficed), and the
 lower bound measured in the same run (one SuperLU factor-and-solve of the
-support-sized system; three for ``paper``), with ratios. The target of
-issue 4 is a warm step of at most 16 ms.
+support-sized system; three for ``paper``), with ratios. The table's
+legend states the target for a warm step.
 """
 from __future__ import annotations
 
@@ -65,7 +65,7 @@ def bench_mesh(name, V, F, steps=20, support=2000, log=print):
     # lam for a grouped support of about `support` vertices at the drag's middle step (the support
     # grows with the offset at a fixed lam): a translated handle's grouped field is the scalar field
     # of the offset's length in the deformer's units, whose support is searched for that size. (An
-    # area-share radius, used before, gave the horse's leg 1,055 vertices for 2,000.)
+    # area-share radius misses on thin parts: it gives the horse's leg 1,055 vertices for 2,000.)
     t = time.perf_counter()
     mid = float(np.linalg.norm(off)) * 1.02 ** (steps // 2) / d0.scale
     lam, _, _, _, within = calibrate_lam(E, LocalizedField(V, F, E=E), h, mid, support)

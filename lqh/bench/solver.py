@@ -57,15 +57,14 @@ __all__ = ["Workload", "default_workloads", "run_bench", "format_table", "plot",
 #: Paper Table 1 (MOSEK, C++, 2.33 GHz 4-core, 2015): name, #V, #F, seconds.
 PAPER_TABLE1 = (("Woody", 694, 1267, 5.9), ("Dragon", 2734, 5429, 107.8),
                 ("Dina", 4434, 8864, 740.8), ("Face", 4708, 9162, 536.6))
-#: Whole-mesh OSQP is skipped above this many vertices (cold at 40k already takes tens of seconds).
+#: Whole-mesh OSQP is skipped above this many vertices (its cost grows with the mesh, not the support).
 OSQP_LIMIT = 50_000
 #: Clarabel is skipped above this many vertices (above CLARABEL_QUICK_LIMIT with --quick).
 CLARABEL_LIMIT = 20_000
 CLARABEL_QUICK_LIMIT = 5_000
 #: The quarter-of-the-mesh run is done only on meshes up to this many vertices. Above it
-#: the support has > 3,000 vertices and the local active-set solver stops scaling: on the
-#: 40,962-vertex icosphere (support ~10k) PDAS cycles, feature-sign search then adds one
-#: vertex per factorization, and a single solve takes minutes before falling back to OSQP.
+#: the support has over 3,000 vertices, a large region: ``lqh bench --large``
+#: (:mod:`lqh.bench.large`) measures those, with the lower bounds that suit them.
 LARGE_LIMIT = 12_000
 
 ENERGY, DISCRETIZATION, P_VALUE = "biharmonic", "consistent", 1.0

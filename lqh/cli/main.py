@@ -5,7 +5,7 @@ one line, ``lqh: error: ...``, on stderr and exits with status 2. No output
 file is written then, and an existing one is left untouched.
 
 A field certified at the rounding floor (its KKT residual above ``--tol``
-only by what double precision's rounding may leave; docs/method.md) is
+only by what double precision's rounding may leave; docs/method.md §3) is
 ``solved`` like any other: ``--json`` says ``certified_by_floor`` and gives
 ``kkt_floor`` beside the classic ``kkt_residual``. A solve that is not
 certified (status ``inaccurate``) writes its result,
@@ -191,7 +191,7 @@ def main(argv=None):
     parser = build_parser()
     args = parser.parse_args(argv)
     from lqh.solvers import kernels
-    # a one-shot command: numba's start-up (~1.5 s) costs more than it saves over a solve or two
+    # a one-shot command: loading numba costs more than it saves over a solve or two (README, "Kernels")
     impl = "numba" if args.command == "bench" else "numpy"
     try:
         with kernels.using(impl), warnings.catch_warnings(), _progress_on_stderr(args.command):

@@ -232,7 +232,7 @@ def floor_gamma(Q):
     (at most ``u |g_i|``, and ``|g_i| <= (|2Q| |u|)_i``), and one from ``u`` itself: the exact
     optimum rounded to doubles moves each ``g_i`` by up to ``u (|2Q| |u|)_i``. With
     ``gamma_{k_i} + 2u <= gamma_{k_i + 2}``, the rounded optimum passes the test of
-    :func:`kkt_certificate` however its gradient is summed. See docs/method.md.
+    :func:`kkt_certificate` however its gradient is summed. See docs/method.md §3.
     """
     return rounding_gamma(np.diff(Q.indptr) + 2)
 

@@ -69,7 +69,7 @@ class FieldResult:
         the largest violation over free vertices, divided by ``lam w_i``).
     kkt_floor : float or None, the rounding floor of that residual at this field: the most that
         double precision's rounding alone may leave of it (``max_i c_i eps (|2Q| |u|)_i / (lam w_i)``,
-        docs/method.md). None when not measured (the classic residual was well below ``tol``).
+        docs/method.md §3). None when not measured (the classic residual was well below ``tol``).
     certified_by_floor : bool, the field is certified although ``kkt_residual > tol``: at every
         vertex the violation is within ``tol lam w_i`` plus its rounding floor.
     iterations, factorizations : solver work.
@@ -307,7 +307,7 @@ class LocalizedField:
             return Outcome(u, 0, "failed", f"{getattr(backend, 'name', 'solver')} raised "
                                            f"{type(exc).__name__}: {msg}")
         # a backend that knows its support wrote zeros everywhere else: check only there
-        # (the whole field is 1.1 ms at 640k vertices, against a ~10 ms warm solve)
+        # (a pass over the whole field is O(n), and a warm solve's cost follows the support)
         sup = getattr(out, "support", None)
         if out.u is None or not np.all(np.isfinite(out.u if sup is None else out.u[sup])):
             u = np.zeros(prob.n)

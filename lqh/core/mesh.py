@@ -8,10 +8,10 @@ Reading
 -------
 :func:`read_mesh` reads OBJ, OFF, PLY (ascii, binary little and big endian)
 and STL (ascii and binary) with its own numpy parsers (one module per format
-in :mod:`lqh.core.meshio`), which are vectorized so
-that a mesh with a million vertices loads in a few seconds. Every problem is
-reported as a one-line :class:`~lqh.errors.MeshError` that names the file and,
-where possible, the line, vertex or face. Vertex and face numbers in messages
+in :mod:`lqh.core.meshio`), which are vectorized: a few numpy passes over the
+file, never a Python loop over its lines except to explain an error. Every
+problem is reported as a one-line :class:`~lqh.errors.MeshError` that names
+the file and, where possible, the line, vertex or face. Vertex and face numbers in messages
 are 0-based positions in ``V`` and ``F``; line numbers are 1-based.
 
 * The vertex order of the file is kept exactly: vertices are never merged,
@@ -427,10 +427,10 @@ def validate_mesh(V, F, *, name: str | None = None) -> tuple[np.ndarray, np.ndar
 
 
 # Arrays that passed the quality checks, so that a mesh read by read_mesh and
-# handed to build_energy is not checked twice (the checks cost ~1.6 s on a
-# 1M-vertex mesh). Keyed by object identity and held by weak references: an
-# array that is garbage-collected drops out, and a new array at the same
-# address is not mistaken for it. The cheap structural checks (finite
+# handed to build_energy is not checked twice (the checks hash and sort every
+# face and edge: README, "Meshes"). Keyed by object identity and held by weak
+# references: an array that is garbage-collected drops out, and a new array at
+# the same address is not mistaken for it. The cheap structural checks (finite
 # coordinates, indices in range) are never skipped.
 _VALID: dict = {}
 

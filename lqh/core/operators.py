@@ -4,8 +4,8 @@ Sign convention: **the cotangent Laplacian here is positive semidefinite**,
 ``L_ii = sum_k w_ik`` and ``L_ij = -w_ij`` with ``w_ij = (cot a_ij + cot b_ij)/2``.
 ``igl.cotmatrix`` returns ``-L``.
 
-Both operators are assembled with vectorised numpy (no per-face Python loop),
-so a 134k-vertex mesh takes a fraction of a second.
+Both operators are assembled with vectorised numpy: a few array passes over
+the faces, no per-face Python loop.
 """
 from __future__ import annotations
 

@@ -1,9 +1,10 @@
 """A preview of a deformation from a coarse proxy of the mesh, for large regions (docs/method.md §6).
 
-An exact solve over a large region can take seconds. The same deformation
-on a decimated copy of the mesh (a few thousand vertices) takes a small
-fraction of that, and prolonged back to the full mesh it shows the user what
-the exact field will look like while it is computed.
+An exact solve over a large region is far slower than a drag step (the
+README's "The app" gives times). The same deformation on a decimated copy of
+the mesh (a few thousand vertices) takes a small fraction of that, and
+prolonged back to the full mesh it shows the user what the exact field will
+look like while it is computed.
 
 * The proxy is libigl's edge-collapse decimation of the mesh
   (``igl.decimate``), built once per mesh.
@@ -13,11 +14,12 @@ the exact field will look like while it is computed.
   displacement.
 * Handles and fixed vertices map to their nearest proxy vertex.
 * ``lam`` carries over unchanged in the ``consistent`` discretization, which
-  gives it the same meaning at every resolution (§2). The ``paper``
-  discretization's ``lam`` counts vertices rather than area: its continuous
-  equivalent is ``lam / h^4`` (biharmonic) or ``lam / h^2`` (harmonic) for an
-  edge length ``h``, so the proxy takes ``lam (n / n_proxy)^2`` or
-  ``lam (n / n_proxy)``. A ``radius`` is geometric and carries over as it is.
+  gives it the same meaning at every resolution (docs/method.md §2). The
+  ``paper`` discretization's ``lam`` counts vertices rather than area: its
+  continuous equivalent is ``lam / h^4`` (biharmonic) or ``lam / h^2``
+  (harmonic) for an edge length ``h``, so the proxy takes
+  ``lam (n / n_proxy)^2`` or ``lam (n / n_proxy)``. A ``radius`` is geometric
+  and carries over as it is.
 
 A preview is a picture, not a result: it has no certificate, and the app
 labels it as such until the exact field replaces it.
@@ -32,7 +34,7 @@ from scipy.spatial import cKDTree
 
 from lqh.deform.deformer import Deformer
 
-PROXY_FACES = 5000      # the proxy's size: about 2,500 vertices, whose solves take tens of milliseconds
+PROXY_FACES = 5000      # the proxy's size: about 2,500 vertices, a small mesh whatever the full one's size
 
 
 @dataclass

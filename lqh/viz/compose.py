@@ -159,8 +159,9 @@ def _compose(fig):
         r, c = divmod(k, cols)
         x = PAD + c * (w + PAD)
         y = top + r * (cell_h + PAD)
-        # pixel offsets from the bottom left, no resampling (axes + imshow would cost 50 ms each);
-        # given opaque RGBA, Agg draws it in half the time it takes for RGB
+        # pixel offsets from the bottom left, no resampling (an axes with imshow per panel would
+        # resample, and add an axes to lay out and draw); opaque RGBA, so that matplotlib does not
+        # add an alpha channel to the picture at every draw
         mf.figimage(_opaque_rgba(p.image), xo=x, yo=H - y - h, origin="upper")
         lab.set_position((fx(x + 2), fy(y + h + GAP)))
         det.set_position((fx(x + 2), fy(y + h + GAP + lab_h + 3)))
