@@ -89,9 +89,9 @@ from lqh.solvers.homotopy import ExactPath, PathAborted
 from lqh.solvers import interior
 from lqh.solvers.settings import LocalSettings
 
-# Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh (the law: docs/method.md
-# §2, "Scaling law"). Measured on the unit sphere: lam 4.7e4, p 0.3 gives a 0.185 geodesic radius
-# biharmonic; lam 300 gives 0.038 harmonic.
+# Scaling-law constants, r = K (|p| / lam)^(1/k) on the unit-area mesh (the law is
+# docs/method.md §2, "Scaling law"). Measured on the unit sphere: lam 4.7e4, p 0.3 gives a 0.185
+# geodesic radius biharmonic; lam 300 gives 0.038 harmonic.
 _RADIUS_LAW = {"biharmonic": (3.7, 4.0), "harmonic": (1.2, 2.0)}
 
 
