@@ -8,11 +8,12 @@ Reading
 -------
 :func:`read_mesh` reads OBJ, OFF, PLY (ascii, binary little and big endian)
 and STL (ascii and binary) with its own numpy parsers (one module per format
-in :mod:`lqh.core.meshio`), which are vectorized: a few numpy passes over the
-file, never a Python loop over its lines except to explain an error. Every
+in :mod:`lqh.core.meshio`), which are vectorized for the common layouts: a few
+numpy passes over the file rather than a Python loop over its lines. Every
 problem is reported as a one-line :class:`~lqh.errors.MeshError` that names
-the file and, where possible, the line, vertex or face. Vertex and face numbers in messages
-are 0-based positions in ``V`` and ``F``; line numbers are 1-based.
+the file and, where possible, the line, vertex or face. Vertex and face
+numbers in messages are 0-based positions in ``V`` and ``F``; line numbers
+are 1-based.
 
 * The vertex order of the file is kept exactly: vertices are never merged,
   moved, reordered or dropped (STL is the exception, see below).

@@ -2,8 +2,9 @@
 
 Short-lived processes (the one-shot ``lqh field|deform|merge|figures``
 commands) use these: loading numba and its cached kernels, once per process,
-costs more than it saves over a solve or two (README, "Kernels"). They are also the
-reference the compiled kernels are tested against (tests/test_kernels.py).
+costs more than it saves over a solve or two (README, "Kernels"). They are
+also the reference the compiled kernels are tested against
+(tests/test_kernels.py).
 """
 from __future__ import annotations
 

@@ -78,10 +78,11 @@ class CholeskyFactor:
     dissection; the measurements are in the README, "Factorisations"). So it
     pays where one factor serves many solves: the base of a warm drag, which
     lasts several steps and gets tens of border columns each step, and the
-    rotation solver's preconditioner. :func:`factor_spd` picks it for those. (A matrix CHOLMOD finds not positive definite makes it
-    print a warning on stdout, which cholespy does not let us silence; the
-    support systems are principal submatrices of Q short of a whole
-    component, so positive definite.)
+    rotation solver's preconditioner. :func:`factor_spd` picks it for those.
+    (A matrix CHOLMOD finds not positive definite makes it print a warning on
+    stdout, which cholespy does not let us silence; the support systems are
+    principal submatrices of Q short of a whole component, so positive
+    definite.)
     """
 
     def __init__(self, A):

@@ -91,8 +91,8 @@ def compile_in_background(done=None):
     A child process at low priority compiles them into numba's disk cache
     (filling it, the first time on a machine, takes many times longer than
     loading it: README, "Kernels"), so the compile holds neither this
-    process's GIL nor its core's first claim. Then a daemon thread loads them here and
-    switches. Solves meanwhile run on numpy; switching in the middle of one
+    process's GIL nor its core's first claim. Then a daemon thread loads them
+    here and switches. Solves meanwhile run on numpy; switching in the middle of one
     is harmless, since both compute the same bits. If numba is missing or
     the compile fails, the process simply stays on numpy. ``done`` (optional)
     is called with the implementation in use at the end. Returns the thread.

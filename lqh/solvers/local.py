@@ -941,8 +941,8 @@ class _SchurLU:
                 if info == 0:
                     self._border = (p, new, (MN0, R, Zb, lub, pivb))
                     return True
-        lu, piv, info = _dgetrf(M[np.ix_(J, J)])        # LAPACK directly: this runs every PDAS
-        if info != 0:                                    # iteration, and scipy's wrappers check and copy
+        lu, piv, info = _dgetrf(M[np.ix_(J, J)])        # LAPACK directly: scipy's wrappers check
+        if info != 0:                                    # and copy their input at every call
             self.J0 = None
             return False
         self.J0, self._lu, self._piv = J.copy(), lu, piv
