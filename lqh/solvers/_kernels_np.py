@@ -161,27 +161,33 @@ def submatrix(indptr, indices, data, S, posmap):
 
 def dilate(indptr, indices, seeds, rings, posmap):
     cur = np.unique(seeds).astype(np.int64)
+    if rings <= 0 or not cur.size:
+        return cur
+    inside = np.zeros(len(indptr) - 1, dtype=bool)      # a mask, not sorted merges: one pass per ring
+    inside[cur] = True
     front = cur
     for _ in range(rings):
         _, nb, _ = gather(indptr, indices, None, front)
         nb = np.unique(nb)
-        front = nb[positions(cur, nb) < 0]
+        front = nb[~inside[nb]]
         if not front.size:
             break
-        cur = np.union1d(cur, front)
-    return cur
+        inside[front] = True
+    return np.flatnonzero(inside).astype(np.int64)
 
 
 def bfs_region(indptr, indices, handles, nearest, free):
     """Breadth-first growth from ``handles`` along the pattern, kept where ``nearest(points)``
     says inside: (sorted vertices, their labels). ``nearest`` returns (inside, label) per point."""
-    visited = np.unique(handles)
-    front = visited
+    visited = np.zeros(len(free), dtype=bool)
+    front = np.unique(handles)
+    visited[front] = True
+    count = len(front)
     region, labels = [], []
     while front.size:
         _, nb, _ = gather(indptr, indices, None, front)
         nb = np.unique(nb)
-        nb = nb[free[nb] & (positions(visited, nb) < 0)]
+        nb = nb[free[nb] & ~visited[nb]]
         if not nb.size:
             break
         near, lab = nearest(nb)
@@ -190,9 +196,10 @@ def bfs_region(indptr, indices, handles, nearest, free):
             break
         region.append(ids)
         labels.append(lab[near])
-        visited = np.union1d(visited, ids)
+        visited[ids] = True
+        count += len(ids)
         front = ids
-        if len(visited) > 4_000_000:
+        if count > 4_000_000:
             break
     if not region:
         return np.zeros(0, dtype=np.int64), np.zeros(0)

@@ -148,21 +148,24 @@ class SymbolicCholesky:
         if self._cv is not None:
             cvxopt, cholmod = self._cv
             # CSR upper triangle = CSC lower triangle of the symmetric matrix
-            self._lower = A.indices >= rows
-            self._I = cvxopt.matrix(A.indices[self._lower].astype(np.int64))
-            self._J = cvxopt.matrix(rows[self._lower].astype(np.int64))
-            self._F = cholmod.symbolic(self._to_cvx(A.data), uplo="L")
+            # CSR upper triangle = CSC lower triangle of the symmetric matrix; the entries taken in
+            # column-major order, the order of a cvxopt matrix's values, so that each factorisation
+            # replaces the values (.V) of one matrix built here instead of building a new one
+            lower = np.flatnonzero(A.indices >= rows)
+            self._take = lower[np.lexsort((A.indices[lower], rows[lower]))]
+            I, J = A.indices[self._take].astype(np.int64), rows[self._take].astype(np.int64)
+            self._M = cvxopt.spmatrix(self._values(A.data), cvxopt.matrix(I), cvxopt.matrix(J), (self.n, self.n))
+            self._F = cholmod.symbolic(self._M, uplo="L")
         self._f = None
         self.factor(A.data)
 
-    def _to_cvx(self, data):
-        cvxopt = self._cv[0]
-        return cvxopt.spmatrix(cvxopt.matrix(np.ascontiguousarray(data[self._lower], dtype=np.float64)),
-                               self._I, self._J, (self.n, self.n))
+    def _values(self, data):
+        return self._cv[0].matrix(np.ascontiguousarray(data[self._take], dtype=np.float64))
 
     def factor(self, data):
         if self._cv is not None:
-            self._cv[1].numeric(self._to_cvx(data), self._F)
+            self._M.V = self._values(data)
+            self._cv[1].numeric(self._M, self._F)
             return
         A = sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n, self.n))
         try:
@@ -441,15 +444,17 @@ def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None, max_it
 def _grow(L, seeds, size, min_rings, pm):
     """``seeds`` grown ring by ring along ``L``'s pattern (mesh edges) until it has ``size`` vertices
     (or the component ends), and by at least ``min_rings`` rings."""
-    cur = np.unique(seeds).astype(np.int64)
-    front = cur
-    rings = 0
-    while front.size and (len(cur) < size or rings < min_rings):
+    front = np.unique(seeds).astype(np.int64)
+    inside = np.zeros(L.shape[0], dtype=bool)         # a mask, not sorted merges: one pass per ring
+    inside[front] = True
+    count, rings = len(front), 0
+    while front.size and (count < size or rings < min_rings):
         nb = K.dilate(L.indptr, L.indices, front, 1, pm)
-        front = nb[_positions(cur, nb) < 0]
-        cur = np.union1d(cur, front)
+        front = nb[~inside[nb]]
+        inside[front] = True
+        count += len(front)
         rings += 1
-    return cur
+    return np.flatnonzero(inside).astype(np.int64)
 
 
 # ----- the method ------------------------------------------------------------------------------
