@@ -49,7 +49,7 @@ def extended_objective(prob, u):
 
 
 def assert_matches_clarabel(prob, u, reference_cannot_certify=False):
-    """The objective of ``u`` is within 1e-8 of that of Clarabel's certified field (its interior point
+    """The objective of ``u`` is at most 1e-8 above that of Clarabel's certified field (its interior point
     rounded to a support and polished), and not above that of its raw interior point (a feasible
     point, so an upper bound of the optimum; at small lam its accuracy is far coarser than 1e-8).
 
@@ -67,7 +67,10 @@ def assert_matches_clarabel(prob, u, reference_cannot_certify=False):
         assert obj <= obj_ref * (1 + 1e-12), (float(obj), float(obj_ref))
         return
     assert out.status == "solved", out.message
-    assert abs(obj - obj_ref) <= 1e-8 * abs(obj_ref), (float(obj), float(obj_ref))
+    # Every u with u_C = p is feasible, so an objective below the reference's shows the reference off
+    # the optimum, not u: certified at a rounding floor far above tol, two fields may differ by more
+    # than 1e-8 (the camel head, biharmonic, lam 0.1: u 8.5e-8 below Clarabel's certified field)
+    assert obj - obj_ref <= 1e-8 * abs(obj_ref), (float(obj), float(obj_ref))
 
 
 def handle(V):
