@@ -47,7 +47,7 @@ def main(argv=None):
     import polyscope as ps
     import lqh
     from lqh.app.viewer import App
-    from lqh.app.state import SolverWorker
+    from lqh.app.worker import SolverWorker
     from lqh.core.mesh import Mesh
     from lqh.core.shapes import blob
 

@@ -1,6 +1,6 @@
 """Faults the app tests inject into the solver worker.
 
-The app's solver runs in a process of its own (lqh.app.state.SolverProcess), so
+The app's solver runs in a process of its own (lqh.app.process.SolverProcess), so
 a fault has to be picklable: these are classes in an importable module (the
 process is spawned with the test's sys.path), not closures.
 """

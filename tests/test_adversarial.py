@@ -571,7 +571,7 @@ _VALID[("fixed",)] = _VALID[("handles",)]
 def test_session_garbage_in_every_field_is_one_line_naming_it(field, tmp_path):
     """"offset": "abc", "params": [], "rotation": "xyz" were tracebacks; "handles": 5, "rotation": [1, 2]
     and an offset of 1e308 were accepted and failed later."""
-    from lqh.app.state import Session
+    from lqh.app.session import Session
     from lqh.errors import InputError
     tried = 0
     for junk in GARBAGE + [5, "xyz", [1e308, 0, 0], [1, 2, 3, 4, 5, 6, 7, 8, 9]]:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.app.state import read_png
+from lqh.app.png import read_png
 
 ROOT = Path(__file__).resolve().parents[1]
 SHOTS = Path(__file__).resolve().parent / "screenshots"
@@ -225,7 +225,7 @@ def test_no_display_says_so_in_one_line(tmp_path):
 
 def _compare(name, img, tmp_path, mean_tol=2.0, max_share=0.01):
     """Compare with tests/screenshots/NAME.png; LQH_UPDATE_SCREENSHOTS=1 rewrites the reference."""
-    from lqh.app.state import write_png
+    from lqh.app.png import write_png
     ref_path = SHOTS / f"{name}.png"
     if os.environ.get("LQH_UPDATE_SCREENSHOTS") or not ref_path.exists():
         if not os.environ.get("LQH_UPDATE_SCREENSHOTS"):

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.app.state import PREVIEW_FACES, Edit, Params, SolveRequest, SolverWorker
+from lqh.app.session import Edit, Params, SolveRequest
+from lqh.app.worker import PREVIEW_FACES, SolverWorker
 from lqh.core.mesh import Mesh
 
 
@@ -64,13 +65,13 @@ def test_a_newer_edit_cancels_a_previewed_exact_solve(worker):
 def test_whether_a_solve_is_previewed_does_not_depend_on_the_clock(worker, monkeypatch):
     """The decision counts the last solve's support, not its seconds: with a clock that runs 1000 s per
     reading (a very busy machine), a small region known from its last solve is still not previewed."""
-    import lqh.app.state as state
+    import lqh.app.worker as app_worker
     clock = [0.0]
 
     def slow():
         clock[0] += 1000.0
         return clock[0]
-    monkeypatch.setattr(state.time, "perf_counter", slow)
+    monkeypatch.setattr(app_worker.time, "perf_counter", slow)
     worker.submit(request(11, (0.0, 0.01, 0.0), 0.02))
     r = worker.replies.get(timeout=300)
     if r.preview:                       # the first solve of a new handle: its size is not known yet

@@ -7,7 +7,11 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.app.state import Params, Session, SolverProcess, SolverWorker, read_png, support_boundary, write_png
+from lqh.app.png import read_png, write_png
+from lqh.app.process import SolverProcess
+from lqh.app.regions import support_boundary
+from lqh.app.session import Params, Session
+from lqh.app.worker import SolverWorker
 from lqh.app.viewer import check_script
 from lqh.errors import InputError
 from lqh.core.mesh import Mesh
@@ -123,7 +127,7 @@ def test_support_boundary_ignores_islands_inside_the_support():
 
 
 def test_islands_are_the_still_vertices_inside_the_region():
-    from lqh.app.state import region_parts
+    from lqh.app.regions import region_parts
     V, F = lqh.grid(21, 21)
     moved = np.hypot(V[:, 0] - 0.5, V[:, 1] - 0.5) < 0.3
     centre = 10 * 21 + 10
@@ -137,7 +141,7 @@ def test_islands_are_the_still_vertices_inside_the_region():
 def test_exact_zeros_inside_the_region_and_at_its_rim_are_inside_the_support():
     """Issue 21 item 2: single still vertices, and a run of them joined to the still part along the rim,
     are inside; the still part proper is outside, up to the moved rim; colours follow."""
-    from lqh.app.state import displacement_colors, support_inside
+    from lqh.app.regions import displacement_colors, support_inside
     from lqh.viz.colours import ZERO_GREY
     V, F = lqh.grid(41, 41)
     r = np.hypot(V[:, 0] - 0.5, V[:, 1] - 0.5)
@@ -301,7 +305,8 @@ def test_the_solver_process_comes_back_after_a_crash(session):
 def test_a_process_reply_is_rebuilt_bit_for_bit(session):
     """Only the rows that moved cross the pipe; the arrays rebuilt from them are the solver's own."""
     from dataclasses import replace as dc_replace
-    from lqh.app.state import SolveReply, _pack, _unpack
+    from lqh.app.process import _pack, _unpack
+    from lqh.app.session import SolveReply
     s = session
     n = len(s.mesh.V)
     rng = np.random.default_rng(1)
@@ -333,7 +338,8 @@ def test_a_script_without_a_main_guard_is_not_run_again_by_the_solver_process(tm
     script = tmp_path / "noguard.py"
     script.write_text(f"""
 import lqh
-from lqh.app.state import Session, SolverProcess
+from lqh.app.process import SolverProcess
+from lqh.app.session import Session
 with open({str(marker)!r}, "a") as fh:
     fh.write("run\\n")
 s = Session(lqh.read_mesh({str(tmp_path / "m.obj")!r}))
@@ -356,7 +362,7 @@ def test_run_in_process_result_error_and_death(tmp_path):
     """The app's loads and merges run in a process of their own: a result comes back, an error is one line,
     and a process that dies is reported, never waited for."""
     import os
-    from lqh.app.state import run_in_process
+    from lqh.app.jobs import run_in_process
     t, box = run_in_process(lqh.icosphere, 1)
     t.join(120)
     V, F = box["out"]
@@ -374,7 +380,7 @@ def test_spawns_at_once_keep_the_main_module():
     """Each spawn hides __main__ while its child starts; two at once must not leave it hidden."""
     import sys
     import threading
-    from lqh.app.state import run_in_process
+    from lqh.app.jobs import run_in_process
     main = sys.modules["__main__"]
     for _ in range(4):
         jobs = []
@@ -407,7 +413,7 @@ def _process_after_one_solve(s, z):
 def test_a_solver_process_that_cannot_restart_answers_with_an_error(session, monkeypatch):
     import os
     import signal
-    import lqh.app.state as appstate
+    import lqh.app.process as appprocess
     s = session
     w = _process_after_one_solve(s, 0.2)
     try:
@@ -419,7 +425,7 @@ def test_a_solver_process_that_cannot_restart_answers_with_an_error(session, mon
 
         def no_spawn(*a, **k):
             raise OSError("Resource temporarily unavailable")
-        monkeypatch.setattr(appstate, "_spawn", no_spawn)
+        monkeypatch.setattr(appprocess, "spawn", no_spawn)
         b = w.submit(s.request())
         r = w.replies.get(timeout=30)
         assert r.request.id == b and "could not start the solver process" in r.error and w.idle
@@ -451,7 +457,7 @@ def test_the_solver_process_leaves_no_mesh_file(session, tmp_path, monkeypatch):
     import sys
     from pathlib import Path
     root = Path(__file__).resolve().parents[1]
-    code = ("import lqh; from lqh.app.state import SolverProcess; "
+    code = ("import lqh; from lqh.app.process import SolverProcess; "
             f"SolverProcess(lqh.read_mesh({str(s.mesh.path)!r})).stop()")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=root,
                        env={**os.environ, "TMPDIR": str(tmp_path), "PYTHONPATH": str(root)})
@@ -465,7 +471,7 @@ def test_no_autosave_file_is_left_behind_after_a_crash_and_a_restart(session, tm
     """Issue 21 item 10: after a crash, a restart autosaves to autosave.new.json while it offers the old
     session; restored, discarded or left unanswered, a clean exit leaves autosave.json alone (this
     run's session) and no autosave.new.json."""
-    from lqh.app.state import Autosave
+    from lqh.app.autosave import Autosave
     folder = tmp_path / "state"
     crashed = Autosave.start(folder, interval=0.0)
     session.set_handles([1])
@@ -491,7 +497,7 @@ def test_no_autosave_file_is_left_behind_after_a_crash_and_a_restart(session, tm
 def test_default_file_paths_follow_the_mesh(tmp_path, monkeypatch):
     """Issue 21 item 9: export, session and screenshot default to the mesh's folder with its name; the
     built-in meshes (in the cache) and unwritable folders use ~/lqh; $LQH_OUTPUT_DIR overrides."""
-    from lqh.app.state import default_paths
+    from lqh.app.autosave import default_paths
     from lqh.core.demo import demo_mesh_path
     monkeypatch.delenv("LQH_OUTPUT_DIR", raising=False)
     monkeypatch.setenv("HOME", str(tmp_path / "home"))

@@ -493,7 +493,7 @@ def test_typed_garbage_in_a_session_is_one_line_or_a_session_that_applies(field,
     import json as json_mod
     import tempfile
     from pathlib import Path
-    from lqh.app.state import Session
+    from lqh.app.session import Session
     from lqh.core.mesh import Mesh, mesh_hash
     from lqh.errors import InputError
     V, F = lqh.icosphere(1)

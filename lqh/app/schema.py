@@ -228,7 +228,7 @@ PARAMS = {
     "brush": number(0, 1e6),
 }
 
-#: A session file (lqh.app.state.Session.to_json).
+#: A session file (lqh.app.session.Session.to_json).
 SESSION = record({
     "version": integer(1, 1),
     "mesh": text(),

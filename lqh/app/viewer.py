@@ -12,7 +12,7 @@
 * Plain mouse actions keep polyscope's camera controls.
 
 Solves run off the UI thread, in a solver process
-(:class:`lqh.app.state.SolverProcess`, whose worker thread takes the newest
+(:class:`lqh.app.process.SolverProcess`, whose worker thread takes the newest
 request): polyscope's frame loop holds the GIL, so a solver thread in this
 process would run only in the gaps between frames. Results are applied on
 the main thread, and the UI never waits on a solve. If a solve fails or misses its tolerance the last
@@ -35,12 +35,22 @@ from pathlib import Path
 
 import numpy as np
 
-from lqh.app.state import (DEFAULT_MESH, DISCRETIZATIONS, ENERGIES, MODES, SOLVERS, Params, Session, SolverProcess,
-                           SolverWorker, default_paths, displacement_colors, merge_both, output_dir, run_in_process,
-                           support_inside, write_png)
+from lqh.app.autosave import Autosave, default_paths, output_dir
+from lqh.app.jobs import run_in_process
+from lqh.app.merge_view import merge_both
+from lqh.app.png import write_png
+from lqh.app.process import SolverProcess
+from lqh.app.regions import displacement_colors, support_inside
+from lqh.app.session import Params, Session
+from lqh.app.worker import SolverWorker
 from lqh.app.schema import check_script_values
 from lqh.core.demo import demo_mesh_path
+from lqh.core.energy import DISCRETIZATIONS, ENERGIES
+from lqh.deform.deformer import MODES
 from lqh.errors import InputError, LqhError
+from lqh.solvers import BACKENDS as SOLVERS
+
+DEFAULT_MESH = "blob.obj"          # a demo mesh (lqh.core.demo), generated into the cache when absent
 
 ACTIONS = {
     "load": "path of a mesh to open",
@@ -1170,7 +1180,6 @@ def _main(args):
     out = (lambda d: print(json.dumps(d), flush=True)) if args.headless else None
     app = App(mesh, headless=args.headless, out=out)
     app.frame()
-    from lqh.app.state import Autosave
     app.autosave = Autosave.start()
     if app.autosave.offer and out:
         out({"event": "restore_available", "session": app.autosave.offer})
