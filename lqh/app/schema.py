@@ -24,7 +24,7 @@ from lqh.deform.deformer import MODES
 from lqh.errors import InputError
 from lqh.solvers import BACKENDS
 
-__all__ = ["check_session", "check_script_values", "PARAMS", "SESSION", "ACTION_ARGS", "MAX_COORDINATE"]
+__all__ = ["read_json", "check_session", "check_script_values", "PARAMS", "SESSION", "ACTION_ARGS", "MAX_COORDINATE"]
 
 #: Largest magnitude of an offset, camera coordinate or drag: beyond it squares and the
 #: solver's lam conversions leave float64 (an offset of 1e308 made lam inf).
@@ -246,7 +246,7 @@ _VERTEX = record({"vertex": integer(0)}, required=("vertex",), what='{"vertex": 
 _STEPS = integer(1, 100000)
 _TRUE = choice(True)
 
-#: The argument of each script action (lqh.app.viewer.ACTIONS describes them).
+#: The argument of each script action (lqh.app.script.ACTIONS describes them).
 ACTION_ARGS = {
     "load": text(), "load_session": text(), "screenshot": text(), "export": text(), "save_session": text(),
     "camera": record({"eye": vector(3), "target": vector(3)},
@@ -275,6 +275,18 @@ def _line(where, path, exc):
     """``WHERE: "FIELD" must be WHAT, got VALUE``."""
     field = f'"{exc.path}"' if exc.path else "the value"
     return f"{where}: {field} must be {exc.what}, got {_show(exc.value)}"
+
+
+def read_json(path, what):
+    """The parsed JSON of the file at ``path``; ``what`` names the file in the one-line error
+    (``script not found: a.json``, ``session file s.json is not valid JSON: ...``)."""
+    try:
+        with open(path, "rb") as fh:
+            return json.loads(fh.read().decode("utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"{what} not found: {path}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{what} {path} is not valid JSON: {exc}") from None
 
 
 def check_session(data, where="session"):

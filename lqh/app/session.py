@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from lqh.app.schema import check_session
+from lqh.app.schema import check_session, read_json
 from lqh.core.energy import DISCRETIZATIONS, ENERGIES
 from lqh.deform.deformer import MODES
 from lqh.errors import InputError
@@ -241,13 +241,7 @@ class Session:
     @staticmethod
     def read(path):
         """Parse a session file; returns the dict (the mesh is not loaded)."""
-        try:
-            with open(path, "rb") as fh:
-                data = json.loads(fh.read().decode("utf-8"))
-        except FileNotFoundError:
-            raise InputError(f"session file not found: {path}") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(f"session file {path} is not valid JSON: {exc}") from None
+        data = read_json(path, "session file")
         if not isinstance(data, dict) or data.get("version") != SESSION_VERSION:
             raise InputError(f"session file {path} is not an lqh session (version {SESSION_VERSION})")
         for key in ("mesh", "mesh_hash", "handles", "fixed", "offset", "params"):
