@@ -5,7 +5,7 @@ See ``python app.py --help`` and :mod:`lqh.app`.
 """
 import sys
 
-from lqh.app.viewer import main
+from lqh.app.launch import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -618,7 +618,7 @@ def _script_cases():
             "project": 4, "pause": 0.5, "merge": {"source": "a.obj", "target": "b.obj"},
             "merge_view": "harmonic", "gizmo": {"translate": [0, 0, 0.1], "rotate": [0, 0, 1, 10]},
             "type": {"widget": "radius", "text": "0.4", "end": "enter"}}
-    from lqh.app.viewer import ACTIONS
+    from lqh.app.script import ACTIONS
     assert set(good) == set(ACTIONS)                     # every action has a case
     for kind, arg in good.items():
         yield kind, arg, "good"
@@ -636,7 +636,7 @@ def _script_cases():
 
 def test_script_garbage_in_every_argument_is_one_line_naming_it():
     """A camera with "eye": ["a", 0, 1] was a traceback."""
-    from lqh.app.viewer import check_script
+    from lqh.app.script import check_script
     from lqh.errors import InputError
     accepted = []
     for kind, arg, key in _script_cases():

@@ -348,7 +348,8 @@ def test_merge_runs_when_the_app_is_started_as_a_module(tmp_path):
 
 IN_PROCESS = """
 import json, sys, numpy as np, polyscope as ps, lqh
-from lqh.app.viewer import App, configure
+from lqh.app.scene import configure
+from lqh.app.viewer import App
 from lqh.core.demo import demo_mesh_path
 ps.set_use_prefs_file(False); ps.set_allow_headless_backends(True); ps.init("openGL3_egl")
 configure(ps, (1024, 700)); ps.set_frame_tick_limit_fps_mode("ignore_limits")

@@ -12,7 +12,7 @@ from lqh.app.process import SolverProcess
 from lqh.app.regions import support_boundary
 from lqh.app.session import Params, Session
 from lqh.app.worker import SolverWorker
-from lqh.app.viewer import check_script
+from lqh.app.script import check_script
 from lqh.errors import InputError
 from lqh.core.mesh import Mesh
 

@@ -1,7 +1,7 @@
 """``python -m lqh.app``: the interactive app."""
 import sys
 
-from lqh.app.viewer import main
+from lqh.app.launch import main
 
 if __name__ == "__main__":
     sys.exit(main())
