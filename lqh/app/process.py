@@ -55,6 +55,20 @@ def _serve(conn, mesh_file):
     """
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)       # Ctrl+C is the app's to handle; it stops us
+    send = _sender(conn)
+    mesh = _read_mesh(mesh_file)
+    worker = SolverWorker(mesh, replies=_Out(send, mesh), events=send)
+    try:
+        _take_messages(conn, worker)
+    finally:
+        worker.stop()
+    sys.stderr.flush()
+    os._exit(0)                  # at once: an interpreter's teardown with numba loaded takes ~0.3 s
+
+
+def _sender(conn):
+    """``send(msg)`` on ``conn`` for the worker's threads: False when ``msg`` does not pickle
+    (True when it went, or when the app has gone and nothing can)."""
     lock = threading.Lock()
 
     def send(msg):
@@ -66,22 +80,32 @@ def _serve(conn, mesh_file):
                 return True
             except Exception:                          # (a message that does not pickle)
                 return False
+    return send
 
-    class Out:
-        def put(self, reply):
-            try:
-                msg = ("reply",) + _pack(reply, mesh)
-            except Exception as exc:
-                msg = None
-                why = f"{type(exc).__name__}: {exc}"
-            if msg is None or not send(msg):
-                why = why if msg is None else "the result could not be sent back"
-                send(("reply", SolveReply(reply.request, error=why), None))
 
+class _Out:
+    """The worker's ``replies`` in the solver process: each reply goes to the app packed (:func:`_pack`)."""
+
+    def __init__(self, send, mesh):
+        self.send, self.mesh = send, mesh
+
+    def put(self, reply):
+        try:
+            msg = ("reply",) + _pack(reply, self.mesh)
+        except Exception as exc:
+            msg = None
+            why = f"{type(exc).__name__}: {exc}"
+        if msg is None or not self.send(msg):
+            why = why if msg is None else "the result could not be sent back"
+            self.send(("reply", SolveReply(reply.request, error=why), None))
+
+
+def _read_mesh(mesh_file):
+    """The mesh pickled in ``mesh_file``, which is then deleted; the process exits if there is none."""
     import pickle
     try:
         with open(mesh_file, "rb") as fh:
-            mesh = pickle.load(fh)
+            return pickle.load(fh)
     except FileNotFoundError:                          # stopped before it started: nothing to say
         os._exit(0)
     except Exception as exc:
@@ -89,27 +113,25 @@ def _serve(conn, mesh_file):
         os._exit(1)
     finally:
         unlink_quietly(mesh_file)
-    worker = SolverWorker(mesh, replies=Out(), events=send)
-    try:
-        while True:
-            try:
-                msg = conn.recv()
-            except (EOFError, OSError):
-                break
-            except Exception as exc:                   # (a setting that does not unpickle here)
-                print(f"lqh-app: warning: the solver process ignored a message it could not read ({exc})",
-                      file=sys.stderr)
-                continue
-            if msg[0] == "submit":
-                worker.submit(msg[1], keep_id=True)
-            elif msg[0] == "set":
-                setattr(worker, msg[1], msg[2])
-            else:                                      # "stop"
-                break
-    finally:
-        worker.stop()
-    sys.stderr.flush()
-    os._exit(0)                  # at once: an interpreter's teardown with numba loaded takes ~0.3 s
+
+
+def _take_messages(conn, worker):
+    """Hand the app's requests and settings to ``worker`` until it says stop (or has gone)."""
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        except Exception as exc:                       # (a setting that does not unpickle here)
+            print(f"lqh-app: warning: the solver process ignored a message it could not read ({exc})",
+                  file=sys.stderr)
+            continue
+        if msg[0] == "submit":
+            worker.submit(msg[1], keep_id=True)
+        elif msg[0] == "set":
+            setattr(worker, msg[1], msg[2])
+        else:                                          # "stop"
+            return
 
 
 class _Replies:

@@ -206,18 +206,10 @@ class SolverWorker:
         e, p = req.edit, req.params
         t0 = time.perf_counter()
         if not e.handles:
-            V = self.mesh.V.copy()
-            return SolveReply(req, V=V, U=np.zeros_like(V), ok=True, magnitude=np.zeros(len(V)),
-                              stats={"status": "no handles", "solver": "-", "support_size": 0, "iterations": 0,
-                                     "kkt_residual": 0.0, "solve_seconds": 0.0, "lam": None, "radius": 0.0,
-                                     "mode": p.mode})
+            return self._still(req, "no handles")
         if p.mode == "global" and not e.fixed:
             # the global baseline with nothing held still only translates the whole mesh: keep it still
-            V = self.mesh.V.copy()
-            return SolveReply(req, V=V, U=np.zeros_like(V), ok=True, magnitude=np.zeros(len(V)),
-                              stats={"status": "needs fixed vertices", "solver": "-", "support_size": 0,
-                                     "iterations": 0, "kkt_residual": 0.0, "solve_seconds": 0.0, "lam": None,
-                                     "radius": 0.0, "mode": p.mode})
+            return self._still(req, "needs fixed vertices")
         # what a solve's cost depends on, but for the drag itself: a drag repeats the key, a new
         # handle set, mode or radius (or lam) starts a new one, whose cost is not known yet
         key = (tuple(e.handles), tuple(e.fixed), p.mode, p.energy, p.discretization, p.solver, p.use_radius,
@@ -230,19 +222,35 @@ class SolverWorker:
         if preview is not None:
             self.replies.put(preview)
             self._previewed = True                     # a newer edit now cancels the exact solve
+        res = self._deform(req)
+        stats = res.summary()
+        stats["solve_seconds"] = time.perf_counter() - t0
+        self._exact_support[key] = stats["support_size"]
+        return self._reply(req, res, stats)
+
+    def _still(self, req, status):
+        """The mesh at rest, for a request with nothing to solve (``status`` says why)."""
+        V = self.mesh.V.copy()
+        return SolveReply(req, V=V, U=np.zeros_like(V), ok=True, magnitude=np.zeros(len(V)),
+                          stats={"status": status, "solver": "-", "support_size": 0, "iterations": 0,
+                                 "kkt_residual": 0.0, "solve_seconds": 0.0, "lam": None, "radius": 0.0,
+                                 "mode": req.params.mode})
+
+    def _deform(self, req):
+        """The exact deformation ``req`` asks for (a :class:`~lqh.deform.Deformer` result)."""
+        e, p = req.edit, req.params
         d = self._deformer(p)
         d.set_handles([list(e.handles)], fixed=list(e.fixed) if e.fixed else None)
         rot = None if e.rotation is None else np.asarray(e.rotation).reshape(3, 3)
         d.move(0, np.asarray(e.offset)[:d.dim] if d.dim == 2 else e.offset, rot)
         if p.mode == "global":
-            res = d.deform(mode="global")
-        elif p.use_radius:
-            res = d.deform(radius=p.radius, mode=p.mode, canonical=req.canonical)
-        else:
-            res = d.deform(lam=p.lam, mode=p.mode, canonical=req.canonical)
-        stats = res.summary()
-        stats["solve_seconds"] = time.perf_counter() - t0
-        self._exact_support[key] = stats["support_size"]
+            return d.deform(mode="global")
+        if p.use_radius:
+            return d.deform(radius=p.radius, mode=p.mode, canonical=req.canonical)
+        return d.deform(lam=p.lam, mode=p.mode, canonical=req.canonical)
+
+    def _reply(self, req, res, stats):
+        """The reply for deformation ``res``: |U| on its support, the support's rim and inside."""
         sup = res.support
         mag = np.zeros(len(res.U))
         mag[sup] = np.sqrt((res.U[sup] ** 2).sum(axis=1))     # the work follows the support
