@@ -531,3 +531,26 @@ def test_a_mesh_opens_between_the_panels(tmp_path):
                                        {"wait": "solve"}, {"report": True}], extra=["--size", "640", "480"])
     assert code == 0, err
     assert any(x != 0 for x in [e for e in ev if e["event"] == "report"][-1]["offset"])
+
+
+def test_the_handle_gizmo_leaves_with_the_deformation_view_and_comes_back_with_it(tmp_path):
+    """The gizmo belongs to the handles: it is off the screen while a merge result is shown, and back,
+    and moving them, with the deformation view. (polyscope's remove_all_structures leaves gizmos in
+    place: found trying it, the old gizmo stayed over the merge, and leaving the merge view crashed the
+    app making a new gizmo of the same name.)"""
+    head, body = str(ROOT / "assets" / "merge_head.obj"), str(ROOT / "assets" / "merge_body.obj")
+    code = f"""
+act({{"select": [6965]}}); act({{"gizmo": {{"translate": [0, 0.1, 0]}}}}); act({{"wait": "solve"}})
+first = app.gizmo.widget
+act({{"merge": {{"source": {head!r}, "target": {body!r}}}}}); act({{"merge_view": "harmonic"}})
+in_merge = app.gizmo.widget
+act({{"merge_view": False}})
+back = app.gizmo.widget
+act({{"gizmo": {{"translate": [0, 0.1, 0]}}}}); act({{"wait": "solve"}})
+print(json.dumps({{"first": first is not None, "in_merge": in_merge is None, "back": back is not None,
+                  "new": back is not first, "offset": list(app.session.edit.offset), "warning": app.warning}}))
+"""
+    out = run_in_app(tmp_path, code)[-1]
+    assert out["first"] and out["in_merge"] and out["back"] and out["new"], out
+    np.testing.assert_allclose(out["offset"], [0.0, 0.2, 0.0], atol=1e-6)      # (the gizmo keeps float32)
+    assert not out["warning"]

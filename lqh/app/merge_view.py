@@ -89,7 +89,7 @@ class MergeView:
         was = self.shown
         self.shown = bool(on)
         ps.remove_all_structures()
-        app.gizmo.forget()
+        app.gizmo.hide()
         if not self.shown:
             app.register()
             if was:

@@ -137,9 +137,14 @@ class HandleGizmo:
             self.widget.set_transform(T)
             self._T = np.asarray(self.widget.get_transform(), dtype=float)
 
-    def forget(self):
-        """Drop the gizmo (the scene's structures were all removed); :meth:`sync` makes a new one."""
-        self.widget = None
+    def hide(self):
+        """Take the gizmo off the screen (the merge view has no handles); :meth:`sync` makes a new one.
+
+        polyscope's ``remove_all_structures`` leaves gizmos in place, and a new gizmo cannot take
+        the name of one still there."""
+        if self.widget is not None:
+            self.widget.remove()
+            self.widget = None
 
     def poll(self):
         """A moved gizmo moves the handle group: new frame G = D * G0 gives the rotation and offset."""
