@@ -26,12 +26,6 @@ FILES = sorted(str(p.relative_to(ROOT)) for p in PKG.rglob("*.py"))
 TIMING = re.compile(r"(?<![\w.])\d(?:[\d.,]*\d)?\s?(?:ms|µs|us|ns|s|secs?|seconds?|milliseconds?|minutes?)\b"
                     r"(?!\.\w)")
 
-#: Files that still carry timings, kept out of the check until their owner rewrites them
-#: (lqh/app is being restructured). A file that is clean must leave this set (tested), so that
-#: the check covers it from then on; every other file, new ones included, is checked.
-KNOWN_EXCEPTIONS = {"lqh/app/state.py", "lqh/app/viewer.py"}
-
-
 def prose(source):
     """``(first line, text)`` of every docstring and every block of consecutive comment lines of
     ``source``, each text on one line (whitespace runs, line breaks and ``#`` marks collapsed)."""
@@ -59,17 +53,10 @@ def timings(source):
 
 def test_no_comment_or_docstring_carries_a_machine_timing():
     found = [f"{f}:{line}: {hit!r} in: {text[:160]}"
-             for f in FILES if f not in KNOWN_EXCEPTIONS
+             for f in FILES
              for line, hit, text in timings((ROOT / f).read_text())]
     assert not found, ("timings belong in the README's Performance notes or the benchmarks' output; "
                        "say the reason here instead:\n" + "\n".join(found))
-
-
-@pytest.mark.parametrize("name", sorted(KNOWN_EXCEPTIONS))
-def test_each_known_exception_still_needs_its_place(name):
-    path = ROOT / name
-    if path.exists():
-        assert timings(path.read_text()), f"{name} carries no timing any more: remove it from KNOWN_EXCEPTIONS"
 
 
 PLANTED = '''

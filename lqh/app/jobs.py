@@ -104,10 +104,9 @@ def run_in_process(fn, *args, name="lqh-job"):
     ``job`` has ``is_alive()`` and ``join(timeout)``; once it is not alive,
     ``box`` has ``"out"`` (the result) or a one-line ``"error"``, also when
     the process died. The app runs mesh loads and merges so: a thread of its
-    own process gets the GIL only between polyscope's frames (measured
-    headlessly on the horse with frames drawing: merging the built-in head
-    onto the body took 51-57 s on a thread, 2.6-3.2 s in a process). ``fn``
-    and ``args`` must be picklable (a module-level function outside
+    own process gets the GIL only between polyscope's frames, so a long job
+    on one stretches by the frames drawn meanwhile (README, "Performance
+    notes"). ``fn`` and ``args`` must be picklable (a module-level function outside
     ``__main__``; small arguments: the spawn waits until the child has read them).
     """
     box = {}

@@ -63,7 +63,7 @@ def _serve(conn, mesh_file):
     finally:
         worker.stop()
     sys.stderr.flush()
-    os._exit(0)                  # at once: an interpreter's teardown with numba loaded takes ~0.3 s
+    os._exit(0)                  # at once: the interpreter's teardown (numba's included) has nothing to save
 
 
 def _sender(conn):
@@ -167,11 +167,11 @@ class SolverProcess:
     """:class:`SolverWorker`'s interface, with the solver in a process of its own.
 
     polyscope's frame loop holds the GIL for the whole frame (the render and,
-    in a window, the wait for the screen's refresh), so a solver *thread* ran
-    only in the gaps the frames left it: at a fixed lambda on the horse its
-    solves took 0.5-0.8 s against 40-50 ms in a process (``python -m
-    benchmarks.app_bench --lam 1.5e5``), and the app had to pause every frame to let
-    it run at all. A process has its own interpreter. It runs a
+    in a window, the wait for the screen's refresh), so a solver *thread* runs
+    only in the gaps the frames leave it, many times slower than in a process
+    (README, "Performance notes"; ``python -m benchmarks.app_bench``), and the
+    app has to pause every frame to let it run at all. A process has its own
+    interpreter. It runs a
     :class:`SolverWorker` (so the newest request still wins, and superseded
     canonical solves are still cancelled); this object numbers the requests
     and sends them down a pipe, and reads the replies, rebuilt from the rows

@@ -318,8 +318,7 @@ class App:
         if isinstance(self.worker, SolverWorker) and (not self.worker.idle or self.worker.setting_up):
             # polyscope's frame loop holds the GIL outside this callback, so the solver thread
             # runs only when the callback lets it: without this pause a solve in a real window
-            # took 15x its headless time (18 s against 1.2 s on the blob), and the first
-            # compilation of the solver's kernels at start-up over 45 s instead of ~5 s
+            # takes many times its headless time (README, "Performance notes")
             time.sleep(YIELD_SECONDS)
 
     def tick(self, n=1):
