@@ -216,6 +216,21 @@ def test_bad_scripts_exit_2_with_one_line(tmp_path, sphere, script, msg):
     assert "Traceback" not in p.stderr
 
 
+def test_a_drag_from_a_hidden_vertex_is_refused_in_one_line(tmp_path, sphere):
+    """A script's drag starts where a user would press, at the vertex's pixel. The sphere's back
+    vertex is hidden there: the press would act on the front vertex drawn over it, and the drag
+    would move nothing (found on the horse, whose vertex 100 faces away from the default camera).
+    The script stops with one line naming both vertices; `project` says which vertices are visible."""
+    path, V, F = sphere
+    back, front = int(np.argmin(V[:, 2])), front_vertex(V)
+    code, ev, err = run_app(tmp_path, [CAM, {"project": back}, {"project": front}, {"select": [back]},
+                                       {"drag": {"vertex": back, "by": [40, 0], "steps": 3}}], mesh=path)
+    proj = {e["vertex"]: e for e in ev if e.get("event") == "project"}
+    assert proj[back]["visible"] is False and proj[front]["visible"] is True
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    assert f"vertex {back} is not visible at its pixel" in err and "a press there finds vertex" in err
+
+
 def test_no_display_says_so_in_one_line(tmp_path):
     env = {k: v for k, v in app_env(tmp_path).items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     p = subprocess.run([sys.executable, str(ROOT / "app.py")], capture_output=True, text=True, timeout=60, env=env)

@@ -45,10 +45,16 @@ class Mouse:
         else:
             self._released()
 
+    def vertex_at(self, pos):
+        """The vertex a click at pixel ``pos`` acts on (a handle's or fixed vertex's marker counts as
+        that vertex), or None."""
+        e = self.app.session.edit
+        return pick_vertex(self.app.ps, self.app.scene.MESH, pos, {"handles": list(e.handles), "fixed": list(e.fixed)})
+
     def _pressed(self, io, pos):
         app = self.app
         e = app.session.edit
-        v = pick_vertex(app.ps, app.scene.MESH, pos, {"handles": list(e.handles), "fixed": list(e.fixed)})
+        v = self.vertex_at(pos)
         if v is not None:
             kind = "fixed" if (io.KeyAlt and not io.KeyCtrl) else ("handle" if v in e.handles else "add")
             self._press = {"v": v, "pos": pos, "kind": kind}

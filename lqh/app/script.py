@@ -185,6 +185,16 @@ class ScriptRunner:
     def _pixel(self, v):
         return self.app.scene.project(self.vertex(v))
 
+    def _check_visible(self, v, xy):
+        """A drag from vertex ``v`` starts where a user would press: at its pixel, which must show it
+        (else the press acts on whatever vertex is drawn there, and the drag moves nothing)."""
+        self.app.tick()
+        got = self.app.mouse.vertex_at(xy)
+        if got != v:
+            found = "nothing" if got is None else f"vertex {got}"
+            raise InputError(f"vertex {v} is not visible at its pixel ({xy[0]:.0f}, {xy[1]:.0f}): a press there "
+                             f"finds {found}; turn the camera (the 'camera' action) or drag a visible vertex")
+
     # -- the actions (one method each, named after it) ---------------------
     def _load(self, arg):
         self.app.load_mesh(arg, wait=True)
@@ -218,6 +228,7 @@ class ScriptRunner:
     def _drag(self, arg):
         if "vertex" in arg:
             a = self._pixel(arg["vertex"])
+            self._check_visible(arg["vertex"], a)
             b = [a[0] + arg["by"][0], a[1] + arg["by"][1]]
         else:
             a, b = arg["from"], arg["to"]
@@ -332,4 +343,7 @@ class ScriptRunner:
                           "merge": merge, "merge_view": merge_view}), flush=True)
 
     def _project(self, arg):
-        print(json.dumps({"event": "project", "vertex": int(arg), "pixel": self._pixel(int(arg))}), flush=True)
+        xy = self._pixel(int(arg))
+        self.app.tick()
+        print(json.dumps({"event": "project", "vertex": int(arg), "pixel": xy,
+                          "visible": self.app.mouse.vertex_at(xy) == int(arg)}), flush=True)
