@@ -26,13 +26,13 @@ ACTIONS = {
     "select": "[vertex ids]: make these the handles",
     "fix": "[vertex ids]: make these the fixed vertices",
     "drag": '{"from": [x, y], "to": [x, y], "steps": n} or {"vertex": i, "by": [dx, dy], "steps": n}: '
-            'synthetic Ctrl+drag',
+            'synthetic Ctrl+drag (from a vertex: one visible at its pixel)',
     "set": '{"lam": v} or {"radius": v, "mode": ..., "energy": ..., "discretization": ..., "solver": ..., '
            '"use_radius": bool, "brush": v}',
     "wait": '"solve": wait until the newest solve is applied; "ready": until the solver is set up',
     "undo": "true", "redo": "true", "reset": "true",
     "screenshot": "path.png", "export": "path.obj|ply|off|stl", "save_session": "path.json",
-    "project": "vertex id: print its pixel position as JSON (for writing scripts)",
+    "project": "vertex id: print its pixel position and whether it is visible there, as JSON (for writing scripts)",
     "gizmo": '{"translate": [x, y, z], "rotate": [ax, ay, az, degrees]}: move the handle gizmo as a user would '
              '(it is enabled first)',
     "merge": '{"source": path, "target": path}: merge with both fields and show the result',
