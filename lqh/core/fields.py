@@ -190,9 +190,11 @@ class LocalizedField:
     energy : {"biharmonic", "harmonic"}
     discretization : {"consistent", "paper"}; see :mod:`lqh.core.energy`.
     solver : {"auto", "local", "osqp", "clarabel"}
+    settings : optional :class:`~lqh.solvers.settings.LocalSettings` of the local solver (its defaults when None).
     """
 
-    def __init__(self, V, F, energy="biharmonic", discretization="consistent", solver="auto", E=None):
+    def __init__(self, V, F, energy="biharmonic", discretization="consistent", solver="auto", E=None,
+                 settings=None):
         check_choice("energy", energy, ENERGIES)
         check_choice("discretization", discretization, DISCRETIZATIONS)
         check_choice("solver", solver, BACKENDS)
@@ -202,6 +204,7 @@ class LocalizedField:
         self.F = np.asarray(F, dtype=np.int64)
         self.energy, self.discretization, self.solver = energy, discretization, solver
         self.E = E if E is not None else build_energy(self.V, self.F, energy, discretization)
+        self.settings = settings
         self._backends = {}
         self.should_stop = None         # optional callable; True stops a solve with lqh.errors.Cancelled
 
@@ -213,7 +216,7 @@ class LocalizedField:
         if name == "auto":
             name = "local"
         if name not in self._backends:
-            self._backends[name] = make_backend(name)
+            self._backends[name] = make_backend(name, self.settings)
         return self._backends[name]
 
     def problem(self, handles, values, lam, fixed=None, fixed_values=None, tol=1e-6):

@@ -15,7 +15,9 @@ from lqh.solvers.base import Problem, Outcome  # noqa: F401
 BACKENDS = ("auto", "local", "osqp", "clarabel")
 
 
-def make_backend(name):
+def make_backend(name, settings=None):
+    """The backend ``name``; ``settings`` (a :class:`~lqh.solvers.settings.LocalSettings`) tunes the
+    local one and is ignored by the others."""
     from lqh.errors import SolverError
     if name == "osqp":
         from lqh.solvers.osqp_backend import OSQPBackend
@@ -25,5 +27,5 @@ def make_backend(name):
         return ClarabelBackend()
     if name in ("local", "auto"):
         from lqh.solvers.local import LocalBackend
-        return LocalBackend()
+        return LocalBackend(settings=settings)
     raise SolverError(f"unknown solver {name!r}; choose one of {', '.join(BACKENDS)}")

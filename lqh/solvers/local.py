@@ -405,14 +405,16 @@ class LocalBackend:
             self._reset_probe()
             S, s = self._guess(prob)
             r = None
-            if interior.SETTINGS.min_guess <= len(S) <= interior.SETTINGS.max_guess_share * len(prob.free):
+            large = self.settings.large_region or interior.SETTINGS
+            if large.min_guess <= len(S) <= large.max_guess_share * len(prob.free):
                 # a large predicted region: interior point on a window, then an exact
                 # polish (lqh.solvers.interior). A guess that covers most of the mesh gains nothing
                 # from a window, and there PDAS from the guess settles in a step or two. If the polish
                 # does not converge, the active-set method starts from the guess: the interior point's
                 # signs are then what failed (on the camel head at lam 0.1, with a support of the whole
                 # mesh, PDAS from them ran out of its 5,000 iterations; from the guess it converges).
-                big = interior.solve_cold(prob, S, self._is_free, self._pm, nzC, should_stop=self.should_stop)
+                big = interior.solve_cold(prob, S, self._is_free, self._pm, nzC, settings=large,
+                                          should_stop=self.should_stop)
                 if big.kkt is not None:
                     r = big      # certified, or converged short of tol (as _run reports an ill-conditioned system)
             if r is None:

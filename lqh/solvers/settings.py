@@ -128,6 +128,14 @@ class LocalSettings:
         many paths left.
     path_prefetch : int, 8
         Border columns computed ahead, for the next events predicted to need one.
+
+    Large regions
+    -------------
+    large_region : :class:`lqh.solvers.interior.LargeRegionSettings` or None, None
+        When a cold solve takes the large-region method (an interior point on a window,
+        then an exact polish) and that method's knobs; None: ``lqh.solvers.interior.SETTINGS``
+        (read at each solve). The coarse proxy of a preview (:mod:`lqh.deform.preview`)
+        takes it for every guess from 500 vertices up, also one covering the whole mesh.
     """
 
     max_iter: int = 600
@@ -161,6 +169,7 @@ class LocalSettings:
     path_refresh: int = 64
     path_reach: float = 4.0
     path_prefetch: int = 8
+    large_region: object = None
 
     @classmethod
     def names(cls):
