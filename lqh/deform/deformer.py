@@ -49,7 +49,7 @@ Example
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -66,6 +66,7 @@ from lqh.solvers.local import lam_for_radius
 __all__ = ["Deformer", "DeformResult", "MODES", "rotation_matrix"]
 
 MODES = ("grouped", "paper", "field", "global")
+RADIUS_TOL = 0.02      # radius control stops when the extent is this close to the radius (relative)
 _STATUS_ORDER = ("solved", "solved_fallback", "inaccurate", "failed")
 
 
@@ -100,6 +101,8 @@ class DeformResult:
     extent : largest distance from the handle centroid to a moved vertex.
     radius : ``extent`` as a fraction of the bounding-box diagonal.
     solves : number of field solves this call made (0 when a cached field was reused).
+    radius_trials : the radius search's trials, ``(t, extent)`` pairs in the order solved, ``t`` a
+        lam per unit drag (see ``Deformer.deform``'s ``radius_guess``); empty when no search ran.
     """
 
     V: np.ndarray
@@ -119,6 +122,7 @@ class DeformResult:
     solver: str
     message: str = ""
     target_radius: float = None
+    radius_trials: list = field(default_factory=list)
 
     @property
     def ok(self):
@@ -181,10 +185,11 @@ class Deformer:
     mode : {"grouped", "paper", "field", "global"}
     solver : backend of the scalar solves ({"auto", "local", "osqp", "clarabel"}).
     tol : relative KKT tolerance a field must meet to count as solved.
+    settings : optional :class:`~lqh.solvers.settings.LocalSettings` of the scalar fields' local solver.
     """
 
     def __init__(self, V, F, energy="biharmonic", discretization="consistent", mode="grouped", solver="auto",
-                 tol=1e-6, E=None):
+                 tol=1e-6, E=None, settings=None):
         check_choice("energy", energy, ENERGIES)
         check_choice("discretization", discretization, DISCRETIZATIONS)
         check_choice("mode", mode, MODES)
@@ -201,6 +206,7 @@ class Deformer:
         self.X = np.ascontiguousarray(V[:, :self.dim])        # the coordinates that move
         self.F = np.asarray(F, dtype=np.int64)
         self.energy, self.discretization, self.mode, self.solver, self.tol = energy, discretization, mode, solver, tol
+        self.settings = settings
         V3 = V if V.shape[1] == 3 else np.column_stack([V, np.zeros(len(V))])
         self.E = E if E is not None else build_energy(V3, self.F, energy, discretization)
         self.scale = float(np.sqrt(self.E.area)) if discretization == "consistent" else 1.0
@@ -217,6 +223,8 @@ class Deformer:
         self._is_free = None
         self._phi_cache = None          # (key, values, lam) -> phi, for the modes whose field repeats
         self._canonical = False
+        self._radius_guess, self._radius_tol = None, RADIUS_TOL    # this deform call's radius_guess, radius_tol
+        self._trials = []               # the radius search's (lam per unit drag, extent) of this call
         self.should_stop = None         # optional callable; True stops a solve with lqh.errors.Cancelled
         self._radius_cache = None       # (key, values, R, mode) -> scalar lam
         # (key, mode, values, R) -> the scalar lam a canonical search found: that search starts from
@@ -306,7 +314,7 @@ class Deformer:
 
     # -- solving --------------------------------------------------------
     def deform(self, lam=None, radius=None, absolute=False, offsets=None, rotations=None, mode=None,
-               canonical=False):
+               canonical=False, radius_guess=None, radius_tol=RADIUS_TOL):
         """Deform with the current handles, fixed vertices and transforms.
 
         Parameters
@@ -325,16 +333,30 @@ class Deformer:
             rounded to 8 digits). Warm starts still speed it up. The app
             uses it when a drag ends, so that undo and saved sessions give the
             same vertices bit for bit.
+        radius_guess : optional callable ``guess(trials) -> t or None`` that picks each trial of
+            radius control's search, when it has no answer of its own for these handles and this
+            radius: ``trials`` are the search's ``(t, extent)`` pairs so far (none for its start),
+            ``t`` a lam per unit drag (``lam * scale / |p|``: the scalar field's lam when the mode
+            reduces to one, ``lam`` in ``field`` mode), as in ``DeformResult.radius_trials``. A
+            guess outside the bracket the trials have found is replaced by its midpoint; None
+            (or a guess of None) leaves the step to the search: the scaling law's first guess,
+            then power-law steps.
+        radius_tol : the relative distance from ``radius`` at which the search stops (default 2%).
 
         Returns
         -------
         DeformResult
         """
         self._canonical = bool(canonical)
+        self._radius_guess, self._radius_tol = radius_guess, float(radius_tol)
+        self._trials = []
         try:
-            return self._deform(lam, radius, absolute, offsets, rotations, mode)
+            res = self._deform(lam, radius, absolute, offsets, rotations, mode)
+            res.radius_trials = self._trials
+            return res
         finally:
             self._canonical = False
+            self._radius_guess, self._radius_tol = None, RADIUS_TOL
 
     def _deform(self, lam, radius, absolute, offsets, rotations, mode):
         t0 = time.perf_counter()
@@ -387,7 +409,8 @@ class Deformer:
         if name not in self._fields:
             self._fields[name] = LocalizedField(self.V if self._in_cols == 3 else
                                                 np.column_stack([self.V, np.zeros(len(self.V))]),
-                                                self.F, self.energy, self.discretization, self.solver, E=self.E)
+                                                self.F, self.energy, self.discretization, self.solver, E=self.E,
+                                                settings=self.settings)
         return self._fields[name]
 
     def _scalar(self, name, values, lam):
@@ -546,7 +569,7 @@ class Deformer:
         return float(dist.max())
 
     def _fit_radius(self, mode, R):
-        """Find lam so that the extent is R (within 5%): power-law steps inside a bracket.
+        """Find lam so that the extent is R (within ``radius_tol``): power-law steps inside a bracket.
 
         The search variable ``s`` is the lam of the scalar field when the mode
         reduces to one (``field``, and ``grouped`` with parallel handle
@@ -579,9 +602,12 @@ class Deformer:
                 U, parts, solves = self._solve(mode, cached[1] * factor, lam_scalar=cached[1])
                 return cached[1] * factor, U, parts, solves
             s = cached[1] * p_law / cached[2]               # lam ~ |p| at a fixed radius
+        elif self._guessed([], p_law) is not None:
+            s = self._guessed([], p_law)
         else:
             s = lam_for_radius(self.E, H[0], p_law, max(R - r_h, 0.25 * R))
-        proxy = mode == "grouped" and not scalar and not (cached is not None and cached[0] == ck and not self._canonical)
+        proxy = (mode == "grouped" and not scalar and self._radius_guess is None
+                 and not (cached is not None and cached[0] == ck and not self._canonical))
         if proxy:
             # rotations or groups moving apart: locate lam on the scalar field of the handle displacement
             # lengths first (one cheap scalar solve per step), then correct it with the exact group solver
@@ -598,7 +624,8 @@ class Deformer:
             (_, sp_, _, _), n_proxy = self._search(proxy_solve, s0, R, r_h, k)
             s = sp_ * pmax / self.scale
         (err, s, U, parts), total = self._search(
-            lambda sv: self._solve(mode, sv * factor, lam_scalar=sv if scalar else None), s, R, r_h, k)
+            lambda sv: self._solve(mode, sv * factor, lam_scalar=sv if scalar else None), s, R, r_h, k,
+            trials=self._trials, per=p_law)
         if scalar and not np.any(vec):
             # field mode before a drag: nothing moves, so the search measured no extent and its
             # answer is only its first guess; the first drag searches for real
@@ -612,7 +639,8 @@ class Deformer:
         """What a radius search's answer depends on: the constraints, the groups (their centroids
         measure the extent), the tolerance, the mode, the handle values and the radius."""
         _, key = self._constraint_key()
-        return (key, tuple(len(g) for g in self.groups), self.tol, mode, None if q is None else q.tobytes(), R)
+        return (key, tuple(len(g) for g in self.groups), self.tol, self._radius_tol, mode,
+                None if q is None else q.tobytes(), R)
 
     def _prepare_radius(self, R, r_h, k):
         """Before the first drag of one group: find the scalar lam for radius R now.
@@ -631,31 +659,51 @@ class Deformer:
             phi, part, solved = self._phi("grouped", q, sv)
             return _spread(len(self.V), part.rows, phi, np.ones(self.dim)), [part], int(solved)
 
-        s0 = lam_for_radius(self.E, self.handle_vertices()[0], 1.0, max(R - r_h, 0.25 * R))
-        (err, s, _, parts), total = self._search(solve, s0, R, r_h, k)
+        s0 = self._guessed([], 1.0)
+        if s0 is None:
+            s0 = lam_for_radius(self.E, self.handle_vertices()[0], 1.0, max(R - r_h, 0.25 * R))
+        (err, s, _, parts), total = self._search(solve, s0, R, r_h, k, trials=self._trials)
         if all(_ok(p.status) for p in parts):
             self._radius_cache = (ck, s, 1.0)
             if self._canonical:
                 self._canonical_radius = (ck, s)
         return total
 
-    def _search(self, solve, s, R, r_h, k):
-        """Power-law steps on ``s`` inside a bracket until the extent is within 2% of R."""
+    def _guessed(self, trials, per):
+        """``radius_guess``'s next ``s`` (its ``t`` times ``per``) after ``trials``, or None."""
+        if self._radius_guess is None:
+            return None
+        t = self._radius_guess(list(trials))
+        return None if t is None else check_positive("radius_guess's lam", t) * per
+
+    def _search(self, solve, s, R, r_h, k, trials=None, per=1.0):
+        """Power-law steps on ``s`` inside a bracket until the extent is within ``radius_tol`` of R.
+        ``trials`` (a list) gets ``(s / per, extent)`` of every step, and ``radius_guess`` sees them."""
         lo = hi = None                 # lo: extent too big (lam too small); hi: extent too small
         best, total = None, 0
+        reach = None                   # the extent of every vertex that can move
         for _ in range(40):
             U, parts, solves = solve(s)
             total += solves
             e = self.extent(U, _rows(parts))
+            if trials is not None:
+                trials.append((s / per, e))
             err = abs(e - R) / R
             if best is None or err < best[0]:
                 best = (err, s, U, parts)
-            if err <= 0.02 or any(not _ok(p.status) for p in parts):
+            if err <= self._radius_tol or any(not _ok(p.status) for p in parts):
                 break
             if e > R:
                 lo = s if lo is None else max(lo, s)
             else:
                 hi = s if hi is None else min(hi, s)
+                if reach is None:
+                    _, _, is_free = self._free_mask()
+                    reach = self.extent(None, np.union1d(np.flatnonzero(is_free), self.handle_vertices()))
+                if e >= reach:
+                    # the region already reaches the farthest vertex that can move: no smaller lam
+                    # gets nearer to R (the field's best answer is this one)
+                    break
             if lo is not None and hi is not None and hi / lo < 1 + 1e-2:
                 # the extent jumps over R between two lams (the region reaches a new part of the
                 # mesh): within 1% of lam the extent moves by ~0.25% (r ~ lam^(-1/4)) on either side
@@ -666,6 +714,9 @@ class Deformer:
                 s_new = s * min(max(ratio, 1e-3), 1e3)
             else:
                 s_new = s / 16.0
+            g = None if trials is None else self._guessed(trials, per)
+            if g is not None:
+                s_new = g
             if lo is not None and hi is not None and not (lo < s_new < hi):
                 s_new = np.sqrt(lo * hi)
             s = s_new
