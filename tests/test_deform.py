@@ -407,3 +407,42 @@ def test_radius_control_stops_at_a_jump_of_the_extent_without_bisecting_it_to_no
     assert r.status == "solved"
     assert abs(r.radius - 0.2367) < 5e-4 and r.solves <= 10, (r.radius, r.solves)
     assert "closest this mesh allows" in r.message
+
+
+def test_radius_control_stops_once_its_region_reaches_the_farthest_vertex():
+    """A radius beyond every vertex (0.9 of the diagonal on a sphere, whose farthest vertex from the handle
+    is at 0.577): every smaller lam gives the same extent, so the search stops at the first field that
+    reaches the antipode, with the radius that vertex is at and the field of a plain solve at its lam."""
+    V, F = lqh.icosphere(3)
+    off = [[0.0, 0.0, 0.1]]
+    res = Deformer(V, F).set_handles([[0]]).deform(offsets=off, radius=0.9)
+    far = np.linalg.norm(V - V[0], axis=1).max() / np.linalg.norm(V.max(axis=0) - V.min(axis=0))
+    assert res.ok and res.radius == pytest.approx(far, rel=1e-12) and res.solves <= 2, (res.radius, res.solves)
+    assert "closest this mesh allows" in res.message
+    ref = Deformer(V, F).set_handles([[0]]).deform(offsets=off, lam=res.lam)
+    np.testing.assert_allclose(res.U, ref.U, atol=1e-12, rtol=0)
+
+
+def test_radius_guess_picks_the_trials_and_radius_tol_ends_the_search():
+    """``radius_guess`` is asked for every trial with the trials so far, in lam per unit drag
+    (``lam * scale / |d|`` for a translated group), and ``radius_tol`` is where the search stops."""
+    V, F = lqh.icosphere(4)
+    d = Deformer(V, F).set_handles([[0]])
+    seen = []
+
+    def guess(trials):
+        seen.append(list(trials))
+        return 3e4 if not trials else None              # then the search's own steps
+    off = np.array([0.0, 0.0, 0.1])
+    res = d.deform(offsets=[off], radius=0.3, radius_guess=guess, radius_tol=0.05)
+    assert res.ok and res.radius_trials[0][0] == 3e4
+    assert [len(s) for s in seen] == list(range(len(res.radius_trials)))   # asked before every trial
+    assert seen[-1] == res.radius_trials[:-1]
+    assert abs(res.radius - 0.3) <= 0.05 * 0.3
+    R = 0.3 * d.diagonal
+    t, e = min(res.radius_trials, key=lambda p: abs(p[1] - R))
+    assert e == pytest.approx(res.extent, rel=1e-12)
+    assert res.lam == pytest.approx(t * np.linalg.norm(off) / d.scale, rel=1e-12)
+    # a plain search to the default 2% from the scaling law, on another deformer
+    plain = Deformer(V, F).set_handles([[0]]).deform(offsets=[off], radius=0.3)
+    assert plain.radius_trials[0][0] != 3e4 and abs(plain.radius - 0.3) <= 0.02 * 0.3

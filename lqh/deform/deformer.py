@@ -601,13 +601,12 @@ class Deformer:
             if scalar:                                      # the same scalar field: no search
                 U, parts, solves = self._solve(mode, cached[1] * factor, lam_scalar=cached[1])
                 return cached[1] * factor, U, parts, solves
-            s = cached[1] * p_law / cached[2]               # lam ~ |p| at a fixed radius
-        elif self._guessed([], p_law) is not None:
-            s = self._guessed([], p_law)
+            s = guessed = cached[1] * p_law / cached[2]     # lam ~ |p| at a fixed radius
         else:
-            s = lam_for_radius(self.E, H[0], p_law, max(R - r_h, 0.25 * R))
-        proxy = (mode == "grouped" and not scalar and self._radius_guess is None
-                 and not (cached is not None and cached[0] == ck and not self._canonical))
+            s = guessed = self._guessed([], p_law)
+            if s is None:
+                s = lam_for_radius(self.E, H[0], p_law, max(R - r_h, 0.25 * R))
+        proxy = mode == "grouped" and not scalar and guessed is None
         if proxy:
             # rotations or groups moving apart: locate lam on the scalar field of the handle displacement
             # lengths first (one cheap scalar solve per step), then correct it with the exact group solver
