@@ -78,3 +78,24 @@ def test_whether_a_solve_is_previewed_does_not_depend_on_the_clock(worker, monke
     assert r.stats["solve_seconds"] >= 1000              # the solve "took" ages by this clock
     worker.submit(request(11, (0.0, 0.012, 0.0), 0.02))
     assert not worker.replies.get(timeout=300).preview
+
+
+def test_a_new_handle_set_whose_region_is_small_is_not_previewed(worker):
+    """The first solve of a handle set is previewed only when the proxy predicts a large region: a small
+    one goes straight to its exact solve."""
+    worker.submit(request(23, (0.0, 0.01, 0.0), 0.02))
+    r = worker.replies.get(timeout=300)
+    assert not r.preview and r.stats["status"] == "solved" and r.stats["support_size"] < worker.preview_support
+
+
+def test_a_click_is_not_previewed_and_its_first_large_drag_is(worker):
+    """A click (handles, no drag yet) moves nothing and is not previewed; its first drag has the same key,
+    but the click's support of 0 says nothing about the drag's: the proxy predicts a large region."""
+    worker.submit(request(31, (0.0, 0.0, 0.0), 0.3))
+    click = worker.replies.get(timeout=300)
+    assert not click.preview and click.stats["support_size"] == 0
+    worker.submit(request(31, (0.0, 0.05, 0.02), 0.3))
+    first = worker.replies.get(timeout=300)
+    exact = worker.replies.get(timeout=300)
+    assert first.preview and first.request.id == exact.request.id and not exact.preview
+    assert exact.stats["support_size"] >= worker.preview_support

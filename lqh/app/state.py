@@ -685,13 +685,16 @@ class SolverWorker:
         return self._proxy
 
     def _preview(self, req, key):
-        """The coarse proxy's deformation for ``req``, when its exact solve is expected to be slow: the
-        last exact solve with the same ``key`` (the same request but for the drag) moved at least
-        ``preview_support`` vertices, or there was none yet. A count, not a time: whether a solve is
-        previewed (and so cancellable) does not depend on how busy the machine is. None otherwise
-        (or while the proxy is not built)."""
+        """The coarse proxy's deformation for ``req``, when its exact solve is expected to move at least
+        ``preview_support`` vertices (:func:`lqh.deform.preview.wants_preview`): as many as the last
+        exact solve with the same ``key`` (the same request but for the drag) moved, or, when there was
+        none or it moved nothing, as the proxy's deformation predicts. A count, not a time: whether a
+        solve is previewed (and so cancellable) does not depend on how busy the machine is. None
+        otherwise (or while the proxy is not built)."""
+        from lqh.deform.preview import wants_preview
         e, p = req.edit, req.params
-        if p.mode == "global" or not e.handles or self._exact_support.get(key, self.preview_support) < self.preview_support:
+        known = self._exact_support.get(key)
+        if p.mode == "global" or not e.handles or (known and known < self.preview_support):
             return None
         proxy = self._ready_proxy()
         if proxy is None:
@@ -701,6 +704,8 @@ class SolverWorker:
                           fixed=list(e.fixed) if e.fixed else (), lam=None if p.use_radius else p.lam,
                           radius=p.radius if p.use_radius else None, mode=p.mode, energy=p.energy,
                           discretization=p.discretization)
+        if not wants_preview(known, pv, self.preview_support):
+            return None
         mag = np.sqrt((pv.U ** 2).sum(axis=1))
         stats = {"status": "preview", "solver": f"coarse proxy ({pv.proxy_vertices:,} vertices)",
                  "support_size": int(np.count_nonzero(mag)), "iterations": 0, "kkt_residual": None,
