@@ -146,16 +146,25 @@ class SymbolicCholesky:
             cvxopt, cholmod = self._cv
             # CSR upper triangle = CSC lower triangle of the symmetric matrix
             self._lower = A.indices >= rows
-            self._I = cvxopt.matrix(A.indices[self._lower].astype(np.int64))
-            self._J = cvxopt.matrix(rows[self._lower].astype(np.int64))
-            self._F = cholmod.symbolic(self._to_cvx(A.data), uplo="L")
+            I, J = A.indices[self._lower].astype(np.int64), rows[self._lower].astype(np.int64)
+            self._I, self._J = cvxopt.matrix(I), cvxopt.matrix(J)
+            self._M = None
+            M = self._to_cvx(A.data)
+            # in a sorted CSR the upper triangle's entries come in the CSC order of the lower one, the
+            # order CHOLMOD's matrix keeps: a refactorisation then only replaces its values
+            if np.array_equal(np.array(M.I).ravel(), I) and np.array_equal(np.array(M.J).ravel(), J):
+                self._M = M
+            self._F = cholmod.symbolic(M, uplo="L")
         self._f = None
         self.factor(A.data)
 
     def _to_cvx(self, data):
         cvxopt = self._cv[0]
-        return cvxopt.spmatrix(cvxopt.matrix(np.ascontiguousarray(data[self._lower], dtype=np.float64)),
-                               self._I, self._J, (self.n, self.n))
+        values = cvxopt.matrix(np.ascontiguousarray(data[self._lower], dtype=np.float64))
+        if self._M is not None:
+            self._M.V = values
+            return self._M
+        return cvxopt.spmatrix(values, self._I, self._J, (self.n, self.n))
 
     def factor(self, data):
         if self._cv is not None:
