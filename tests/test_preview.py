@@ -188,3 +188,15 @@ def test_a_click_shows_nothing_and_readies_its_first_drag(sphere10k):
     drag = proxy.deform([[0]], OFFSET, radius=0.3)
     assert drag.solves == 0 and drag.predicted_support > 0
     np.testing.assert_array_equal(drag.U, fresh(sphere10k).deform([[0]], OFFSET, radius=0.3).U)
+
+
+def test_the_proxy_forgets_the_least_recently_used_handle_sets(sphere10k, monkeypatch):
+    import lqh.deform.preview as preview
+    monkeypatch.setattr(preview, "MAX_HANDLE_SETS", 2)
+    proxy = fresh(sphere10k)
+    for h in (0, 7, 0, 11):                 # 0 used again before 11 comes: 7 is the one forgotten
+        proxy.deform([[h]], OFFSET, radius=0.3)
+    assert proxy.deform([[0]], OFFSET, radius=0.35).solves == 1     # still known: one interpolated solve
+    again, new = proxy.deform([[7]], OFFSET, radius=0.35), fresh(sphere10k).deform([[7]], OFFSET, radius=0.35)
+    np.testing.assert_array_equal(again.U, new.U)                    # forgotten: as from a fresh proxy
+    assert again.solves == new.solves

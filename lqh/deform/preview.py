@@ -56,6 +56,7 @@ from lqh.solvers.settings import LocalSettings
 PROXY_FACES = 5000      # the proxy's size: about 2,500 vertices, whose solves take tens of milliseconds
 RADIUS_TOL = 0.05       # the proxy's radius control stops within 5% of the radius
 MAX_PAIRS = 32          # (lam per unit drag, extent) pairs remembered per handle set
+MAX_HANDLE_SETS = 256   # handle sets remembered (the least recently used are forgotten)
 #: the proxy's local solver: cold solves only, and the interior point for every region from 500 vertices
 PROXY_SETTINGS = LocalSettings(warm_max_support=0,
                                large_region=LargeRegionSettings(min_guess=500, max_guess_share=1.0))
@@ -213,24 +214,27 @@ class CoarseProxy:
         rots = None if rotations is None else [rotations[k] for k in keep]
         for k in range(len(keep)):
             d.move(k, offs[k], None if rots is None else rots[k])
+        # Handles picked, not moved yet: nothing moves and nothing is shown. One such group under radius
+        # control still goes to the proxy's radius control, which finds the coming drag's lam now, so
+        # that the first drag step's preview makes no search.
         still = not np.any(d.handle_displacements())
         if still and not (radius is not None and mode == "grouped" and len(keep) == 1):
-            # nothing moves (handles picked, not dragged yet): nothing to solve, nothing to show
             U = np.zeros_like(self.V)
             return PreviewResult(V=self.V.copy(), U=U, lam=None, proxy_support=0, proxy_vertices=self.n_proxy,
                                  seconds=time.perf_counter() - t0, radius=0.0)
         if radius is not None:
-            # (one group not moved yet: the proxy's radius control finds its lam for the coming drag now,
-            # which shows nothing but makes the first drag step's preview cost no search)
             key = (tuple(tuple(cgroups[k]) for k in keep), tuple(cfixed), mode, energy, discretization, solver)
-            pairs = self._pairs.setdefault(key, [])
+            pairs = self._pairs.pop(key, [])
+            self._pairs[key] = pairs                    # the most recently used last
+            while len(self._pairs) > MAX_HANDLE_SETS:
+                del self._pairs[next(iter(self._pairs))]
             R = float(radius) * self.diagonal
             Xc = d.X
             r_h = max(float(np.sqrt(((Xc[cgroups[k]] - Xc[cgroups[k]].mean(axis=0)) ** 2).sum(axis=1)).max())
                       for k in keep)
-            k = 4.0 if energy == "biharmonic" else 2.0
+            law = 4.0 if energy == "biharmonic" else 2.0
             res = d.deform(radius=R, absolute=True, mode=mode, radius_tol=RADIUS_TOL,
-                           radius_guess=lambda trials: next_from_pairs(pairs, trials, R, r_h, k))
+                           radius_guess=lambda trials: next_from_pairs(pairs, trials, R, r_h, law))
             pairs.extend(res.radius_trials)
             del pairs[:-MAX_PAIRS]
         else:
