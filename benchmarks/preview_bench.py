@@ -90,7 +90,7 @@ def bench_build(V, F, log):
     import igl
     from lqh.deform import Deformer
     from lqh.deform.preview import PROXY_FACES, PROXY_SETTINGS, CoarseProxy
-    from lqh.app.state import run_in_process
+    from lqh.app.jobs import run_in_process
     clk, rows = Clock(), []
 
     def in_process():
@@ -129,7 +129,7 @@ def main(argv=None):
     args = p.parse_args(argv)
 
     import lqh
-    from lqh.app.state import PREVIEW_SUPPORT
+    from lqh.app.worker import PREVIEW_SUPPORT
     from lqh.core.energy import build_energy
     from lqh.deform import Deformer
     from lqh.deform.preview import CoarseProxy, wants_preview

@@ -571,7 +571,7 @@ _VALID[("fixed",)] = _VALID[("handles",)]
 def test_session_garbage_in_every_field_is_one_line_naming_it(field, tmp_path):
     """"offset": "abc", "params": [], "rotation": "xyz" were tracebacks; "handles": 5, "rotation": [1, 2]
     and an offset of 1e308 were accepted and failed later."""
-    from lqh.app.state import Session
+    from lqh.app.session import Session
     from lqh.errors import InputError
     tried = 0
     for junk in GARBAGE + [5, "xyz", [1e308, 0, 0], [1, 2, 3, 4, 5, 6, 7, 8, 9]]:
@@ -618,7 +618,7 @@ def _script_cases():
             "project": 4, "pause": 0.5, "merge": {"source": "a.obj", "target": "b.obj"},
             "merge_view": "harmonic", "gizmo": {"translate": [0, 0, 0.1], "rotate": [0, 0, 1, 10]},
             "type": {"widget": "radius", "text": "0.4", "end": "enter"}}
-    from lqh.app.viewer import ACTIONS
+    from lqh.app.script import ACTIONS
     assert set(good) == set(ACTIONS)                     # every action has a case
     for kind, arg in good.items():
         yield kind, arg, "good"
@@ -636,7 +636,7 @@ def _script_cases():
 
 def test_script_garbage_in_every_argument_is_one_line_naming_it():
     """A camera with "eye": ["a", 0, 1] was a traceback."""
-    from lqh.app.viewer import check_script
+    from lqh.app.script import check_script
     from lqh.errors import InputError
     accepted = []
     for kind, arg, key in _script_cases():

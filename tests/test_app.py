@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import lqh
-from lqh.app.state import read_png
+from lqh.app.png import read_png
 
 ROOT = Path(__file__).resolve().parents[1]
 SHOTS = Path(__file__).resolve().parent / "screenshots"
@@ -225,7 +225,7 @@ def test_no_display_says_so_in_one_line(tmp_path):
 
 def _compare(name, img, tmp_path, mean_tol=2.0, max_share=0.01):
     """Compare with tests/screenshots/NAME.png; LQH_UPDATE_SCREENSHOTS=1 rewrites the reference."""
-    from lqh.app.state import write_png
+    from lqh.app.png import write_png
     ref_path = SHOTS / f"{name}.png"
     if os.environ.get("LQH_UPDATE_SCREENSHOTS") or not ref_path.exists():
         if not os.environ.get("LQH_UPDATE_SCREENSHOTS"):
@@ -348,7 +348,8 @@ def test_merge_runs_when_the_app_is_started_as_a_module(tmp_path):
 
 IN_PROCESS = """
 import json, sys, numpy as np, polyscope as ps, lqh
-from lqh.app.viewer import App, configure
+from lqh.app.scene import configure
+from lqh.app.viewer import App
 from lqh.core.demo import demo_mesh_path
 ps.set_use_prefs_file(False); ps.set_allow_headless_backends(True); ps.init("openGL3_egl")
 configure(ps, (1024, 700)); ps.set_frame_tick_limit_fps_mode("ignore_limits")
@@ -530,3 +531,26 @@ def test_a_mesh_opens_between_the_panels(tmp_path):
                                        {"wait": "solve"}, {"report": True}], extra=["--size", "640", "480"])
     assert code == 0, err
     assert any(x != 0 for x in [e for e in ev if e["event"] == "report"][-1]["offset"])
+
+
+def test_the_handle_gizmo_leaves_with_the_deformation_view_and_comes_back_with_it(tmp_path):
+    """The gizmo belongs to the handles: it is off the screen while a merge result is shown, and back,
+    and moving them, with the deformation view. (polyscope's remove_all_structures leaves gizmos in
+    place: found trying it, the old gizmo stayed over the merge, and leaving the merge view crashed the
+    app making a new gizmo of the same name.)"""
+    head, body = str(ROOT / "assets" / "merge_head.obj"), str(ROOT / "assets" / "merge_body.obj")
+    code = f"""
+act({{"select": [6965]}}); act({{"gizmo": {{"translate": [0, 0.1, 0]}}}}); act({{"wait": "solve"}})
+first = app.gizmo.widget
+act({{"merge": {{"source": {head!r}, "target": {body!r}}}}}); act({{"merge_view": "harmonic"}})
+in_merge = app.gizmo.widget
+act({{"merge_view": False}})
+back = app.gizmo.widget
+act({{"gizmo": {{"translate": [0, 0.1, 0]}}}}); act({{"wait": "solve"}})
+print(json.dumps({{"first": first is not None, "in_merge": in_merge is None, "back": back is not None,
+                  "new": back is not first, "offset": list(app.session.edit.offset), "warning": app.warning}}))
+"""
+    out = run_in_app(tmp_path, code)[-1]
+    assert out["first"] and out["in_merge"] and out["back"] and out["new"], out
+    np.testing.assert_allclose(out["offset"], [0.0, 0.2, 0.0], atol=1e-6)      # (the gizmo keeps float32)
+    assert not out["warning"]

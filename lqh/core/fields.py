@@ -41,6 +41,12 @@ from lqh.solvers.base import Problem, splu_spd
 #: same answer on an idle and on a loaded machine.
 FALLBACK_MAX_ITER = 20_000
 
+#: The fallback runs on meshes of at most this many free vertices. OSQP works on the whole mesh,
+#: an iteration costs time in proportion to it, and on larger meshes its budget ran out far from
+#: the optimum in every case tried: above this size an uncertified local field is reported as it
+#: is rather than after the fallback's whole budget.
+FALLBACK_MAX_FREE = 20_000
+
 #: A backend's own KKT residual above ``CONFIRM_BELOW * tol`` is re-measured on the whole mesh.
 #: The largest disagreement seen between a backend's measure and the whole mesh's is a third
 #: (9.1e-10 against 1.21e-9, summed in another order): a margin of 4. A much smaller threshold
@@ -69,7 +75,7 @@ class FieldResult:
         the largest violation over free vertices, divided by ``lam w_i``).
     kkt_floor : float or None, the rounding floor of that residual at this field: the most that
         double precision's rounding alone may leave of it (``max_i c_i eps (|2Q| |u|)_i / (lam w_i)``,
-        docs/method.md). None when not measured (the classic residual was well below ``tol``).
+        docs/method.md §3). None when not measured (the classic residual was well below ``tol``).
     certified_by_floor : bool, the field is certified although ``kkt_residual > tol``: at every
         vertex the violation is within ``tol lam w_i`` plus its rounding floor.
     iterations, factorizations : solver work.
@@ -266,7 +272,10 @@ class LocalizedField:
             status = out.status = "inaccurate"      # never report an uncertified field as solved
             out.message = _above_tol(out, prob.tol)
 
-        if status != "solved" and name in ("auto", "local"):
+        if status != "solved" and name in ("auto", "local") and len(prob.free) > FALLBACK_MAX_FREE:
+            out.message = (f"{out.message}; " if out.message else "") + (
+                f"no OSQP fallback on {len(prob.free):,} free vertices (above {FALLBACK_MAX_FREE:,})")
+        elif status != "solved" and name in ("auto", "local"):
             if "osqp_fallback" not in self._backends:
                 from lqh.solvers.osqp_backend import OSQPBackend
                 self._backends["osqp_fallback"] = OSQPBackend(max_iter=FALLBACK_MAX_ITER)   # never hang
@@ -310,7 +319,7 @@ class LocalizedField:
             return Outcome(u, 0, "failed", f"{getattr(backend, 'name', 'solver')} raised "
                                            f"{type(exc).__name__}: {msg}")
         # a backend that knows its support wrote zeros everywhere else: check only there
-        # (the whole field is 1.1 ms at 640k vertices, against a ~10 ms warm solve)
+        # (a pass over the whole field is O(n), and a warm solve's cost follows the support)
         sup = getattr(out, "support", None)
         if out.u is None or not np.all(np.isfinite(out.u if sup is None else out.u[sup])):
             u = np.zeros(prob.n)

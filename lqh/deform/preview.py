@@ -1,9 +1,10 @@
 """A preview of a deformation from a coarse proxy of the mesh, for large regions (docs/method.md §6).
 
-An exact solve over a large region can take seconds. The same deformation
-on a decimated copy of the mesh (a few thousand vertices) takes a small
-fraction of that, and prolonged back to the full mesh it shows the user what
-the exact field will look like while it is computed.
+An exact solve over a large region is far slower than a drag step (the
+README's "The app" gives times). The same deformation on a decimated copy of
+the mesh (a few thousand vertices) takes a small fraction of that, and
+prolonged back to the full mesh it shows the user what the exact field will
+look like while it is computed.
 
 * The proxy is libigl's edge-collapse decimation of the mesh
   (``igl.decimate``), built once per mesh.
@@ -13,18 +14,19 @@ the exact field will look like while it is computed.
   displacement.
 * Handles and fixed vertices map to their nearest proxy vertex.
 * ``lam`` carries over unchanged in the ``consistent`` discretization, which
-  gives it the same meaning at every resolution (§2). The ``paper``
-  discretization's ``lam`` counts vertices rather than area: its continuous
-  equivalent is ``lam / h^4`` (biharmonic) or ``lam / h^2`` (harmonic) for an
-  edge length ``h``, so the proxy takes ``lam (n / n_proxy)^2`` or
-  ``lam (n / n_proxy)``. A ``radius`` is geometric and carries over as it is:
-  the proxy's radius control looks for the lam whose extent on the proxy is
-  the radius (measured on the full mesh's diagonal).
+  gives it the same meaning at every resolution (docs/method.md §2). The
+  ``paper`` discretization's ``lam`` counts vertices rather than area: its
+  continuous equivalent is ``lam / h^4`` (biharmonic) or ``lam / h^2``
+  (harmonic) for an edge length ``h``, so the proxy takes
+  ``lam (n / n_proxy)^2`` or ``lam (n / n_proxy)``. A ``radius`` is geometric
+  and carries over as it is: the proxy's radius control looks for the lam
+  whose extent on the proxy is the radius (measured on the full mesh's
+  diagonal).
 * Radius control on the proxy remembers, per handle set, every ``(lam per
   unit drag, extent)`` pair its searches have measured. A new radius for a
   known handle set starts from those pairs, interpolated in log-log (the
-  extent is monotone in lam, ``r ~ (|p| / lam)^(1/4)`` biharmonic, §2),
-  so a radius change usually costs one proxy solve. The search stops within
+  extent is monotone in lam, ``r ~ (|p| / lam)^(1/4)`` biharmonic,
+  docs/method.md §2), so a radius change usually costs one proxy solve. The search stops within
   ``RADIUS_TOL`` (5%) of the radius, not the exact solve's 2%: a preview is a
   picture, and on ~2,500 vertices one proxy edge is several percent of a
   typical radius anyway.
@@ -53,7 +55,7 @@ from lqh.deform.deformer import Deformer
 from lqh.solvers.interior import LargeRegionSettings
 from lqh.solvers.settings import LocalSettings
 
-PROXY_FACES = 5000      # the proxy's size: about 2,500 vertices, whose solves take tens of milliseconds
+PROXY_FACES = 5000      # the proxy's size: about 2,500 vertices, a small mesh whatever the full one's size
 RADIUS_TOL = 0.05       # the proxy's radius control stops within 5% of the radius
 MAX_PAIRS = 32          # (lam per unit drag, extent) pairs remembered per handle set
 MAX_HANDLE_SETS = 256   # handle sets remembered (the least recently used are forgotten)

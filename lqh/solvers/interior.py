@@ -1,5 +1,7 @@
 """Cold solves of large influence regions: an interior point on a window, then an exact polish.
 
+The method of docs/method.md §5, "Large regions".
+
 The active-set method of :mod:`lqh.solvers.local` changes its support by
 about one ring of ``Q``'s pattern per factorisation, and a biharmonic
 support's rim has bands of alternating sign that it settles a few vertices
@@ -38,10 +40,10 @@ The knobs, with their defaults, are the fields of :class:`LargeRegionSettings`.
 
 Factorisations use CHOLMOD through cvxopt when it is installed: its
 symbolic analysis is reused across the interior point's iterations, and its
-supernodal factorisation of these support systems is 2.4-4.2x cheaper
-than SuperLU's and 3.6-5x cheaper than cholespy's (5k and 20k supports on
-a 163k icosphere and the horse), and 4-11x with the analysis kept.
-Without cvxopt, cholespy, then SuperLU, serve, at a higher cost.
+supernodal factorisation of these support systems is several times cheaper
+than SuperLU's or cholespy's, the more so with the analysis kept (README,
+"Large regions"). Without cvxopt, cholespy, then SuperLU, serve, at a
+higher cost.
 """
 from __future__ import annotations
 
@@ -58,8 +60,8 @@ _CVX = []
 
 
 def _cvx():
-    """``(cvxopt, cvxopt.cholmod)`` imported on first use (25 ms, which one-shot commands whose
-    regions are small need not pay), or None when cvxopt is not installed."""
+    """``(cvxopt, cvxopt.cholmod)`` imported on first use (an import that one-shot commands whose
+    regions are small need not pay for), or None when cvxopt is not installed."""
     if not _CVX:
         try:
             import cvxopt
@@ -80,13 +82,13 @@ class LargeRegionSettings:
     min_guess : a cold solve takes this method when the scaling-law guess
         (the local solver's first support guess) has at least this many
         vertices; below it the active-set method is as fast or faster.
-    max_guess_share : ... and at most this share of the free vertices. A guess
-        that covers more gains nothing from a window (the window would be the
-        mesh), and the active-set method from the guess settles in a step or two
-        there (the camel head at lam 1, the whole mesh in the support: 1
-        iteration, against 59 after the interior point's signs). At 0.6 the horse at
-        radius 0.5 (24k of 48k vertices) fell to the active-set method: 975
-        iterations, 43 s, against 26 iterations, 12 s through this method.
+    max_guess_share : a guess covering more than this share of the free
+        vertices is first given ``settle_iter`` active-set steps from the guess
+        itself. Where the support is the whole mesh they settle it (the
+        interior point's signs there are worse than the guess's); where the
+        guess overshoots a large support that is not the whole mesh, they do
+        not, and this method takes over on the whole mesh.
+    settle_iter : the number of those steps.
     window_size : the interior point's window is the guess grown ring by ring
         (mesh edges) to this many times the guess's size. The guess is a disk
         of 0.85 times the scaling law's radius, so about 0.7 of the support
@@ -107,6 +109,7 @@ class LargeRegionSettings:
 
     min_guess: int = 1500
     max_guess_share: float = 0.9
+    settle_iter: int = 5
     window_size: float = 1.75
     regrow_size: float = 1.5
     margin: int = 3
@@ -145,30 +148,24 @@ class SymbolicCholesky:
         if self._cv is not None:
             cvxopt, cholmod = self._cv
             # CSR upper triangle = CSC lower triangle of the symmetric matrix
-            self._lower = A.indices >= rows
-            I, J = A.indices[self._lower].astype(np.int64), rows[self._lower].astype(np.int64)
-            self._I, self._J = cvxopt.matrix(I), cvxopt.matrix(J)
-            self._M = None
-            M = self._to_cvx(A.data)
-            # in a sorted CSR the upper triangle's entries come in the CSC order of the lower one, the
-            # order CHOLMOD's matrix keeps: a refactorisation then only replaces its values
-            if np.array_equal(np.array(M.I).ravel(), I) and np.array_equal(np.array(M.J).ravel(), J):
-                self._M = M
-            self._F = cholmod.symbolic(M, uplo="L")
+            # CSR upper triangle = CSC lower triangle of the symmetric matrix; the entries taken in
+            # column-major order, the order of a cvxopt matrix's values, so that each factorisation
+            # replaces the values (.V) of one matrix built here instead of building a new one
+            lower = np.flatnonzero(A.indices >= rows)
+            self._take = lower[np.lexsort((A.indices[lower], rows[lower]))]
+            I, J = A.indices[self._take].astype(np.int64), rows[self._take].astype(np.int64)
+            self._M = cvxopt.spmatrix(self._values(A.data), cvxopt.matrix(I), cvxopt.matrix(J), (self.n, self.n))
+            self._F = cholmod.symbolic(self._M, uplo="L")
         self._f = None
         self.factor(A.data)
 
-    def _to_cvx(self, data):
-        cvxopt = self._cv[0]
-        values = cvxopt.matrix(np.ascontiguousarray(data[self._lower], dtype=np.float64))
-        if self._M is not None:
-            self._M.V = values
-            return self._M
-        return cvxopt.spmatrix(values, self._I, self._J, (self.n, self.n))
+    def _values(self, data):
+        return self._cv[0].matrix(np.ascontiguousarray(data[self._take], dtype=np.float64))
 
     def factor(self, data):
         if self._cv is not None:
-            self._cv[1].numeric(self._to_cvx(data), self._F)
+            self._M.V = self._values(data)
+            self._cv[1].numeric(self._M, self._F)
             return
         A = sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n, self.n))
         try:
@@ -240,10 +237,10 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
     Works in Jacobi-scaled variables. Stops when the complementarity gap
     ``mu`` is below 1e-12 of the largest ``lw`` (scaled), or when the sign
     pattern (``a > za``: positive, ``b > zb``: negative, else zero) has held
-    for two iterations below 1e-8. Stopping at 1e-9 / 1e-5 saved 0-2
-    iterations on 3k-17k supports, but on a 43k support left ~10k signs of
-    the rim's faint bands wrong, which the polish did not settle in 40 steps
-    (with the tighter gap it certifies in one).
+    for two iterations below 1e-8. These are tight because of the rim: looser
+    stops (1e-9 / 1e-5) save 0-2 iterations on 3k-17k supports, but on a 43k
+    support leave ~10k signs of the rim's faint bands wrong, which the polish
+    does not settle in 40 steps (with the tighter gap it certifies in one).
 
     Returns ``(signs (k,) in {-1, 0, 1}, iterations, factorisations)``.
     """
@@ -260,7 +257,7 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
     # the pattern's analysis, reused below), split into a, b; multipliers at lam w, so that the
     # dual residuals' sum r1 + r2 = 2 ls - za - zb is zero from the start; then both shifted so
     # that no product a_i za_i is far from the mean. (A uniform start, a = b = 1 and z = max(ls),
-    # spent the first ~15 steps at step lengths 0.005-0.3 on the horse.)
+    # spends the first ~15 steps at step lengths 0.005-0.3 on the horse.)
     fac = SymbolicCholesky(sp.csr_matrix((base, Qs.indices, Qs.indptr), shape=(k, k)))
     u0 = fac.solve(-qs)
     a, b = np.maximum(u0, 0.0), np.maximum(-u0, 0.0)
@@ -447,15 +444,17 @@ def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None, max_it
 def _grow(L, seeds, size, min_rings, pm):
     """``seeds`` grown ring by ring along ``L``'s pattern (mesh edges) until it has ``size`` vertices
     (or the component ends), and by at least ``min_rings`` rings."""
-    cur = np.unique(seeds).astype(np.int64)
-    front = cur
-    rings = 0
-    while front.size and (len(cur) < size or rings < min_rings):
+    front = np.unique(seeds).astype(np.int64)
+    inside = np.zeros(L.shape[0], dtype=bool)         # a mask, not sorted merges: one pass per ring
+    inside[front] = True
+    count, rings = len(front), 0
+    while front.size and (count < size or rings < min_rings):
         nb = K.dilate(L.indptr, L.indices, front, 1, pm)
-        front = nb[_positions(cur, nb) < 0]
-        cur = np.union1d(cur, front)
+        front = nb[~inside[nb]]
+        inside[front] = True
+        count += len(front)
         rings += 1
-    return cur
+    return np.flatnonzero(inside).astype(np.int64)
 
 
 # ----- the method ------------------------------------------------------------------------------
