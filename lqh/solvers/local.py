@@ -405,7 +405,7 @@ class LocalBackend:
             self._ep = None
             self._reset_probe()
             S, s = self._guess(prob)
-            r, ls, unsettled = None, interior.SETTINGS, None
+            r, ls, unsettled = None, self.settings.large_region or interior.SETTINGS, None
             if len(S) >= ls.min_guess and len(S) > ls.max_guess_share * len(prob.free):
                 # a guess covering most of the mesh: a window would be the mesh, and where the
                 # support is the whole mesh PDAS from the guess settles in a step or two. It gets
@@ -419,7 +419,8 @@ class LocalBackend:
                 # covers most of it), then an exact polish (lqh.solvers.interior). If the polish does
                 # not converge, the active-set method starts from the guess: the interior point's
                 # signs are then what failed.
-                big = interior.solve_cold(prob, S, self._is_free, self._pm, nzC, should_stop=self.should_stop)
+                big = interior.solve_cold(prob, S, self._is_free, self._pm, nzC, settings=ls,
+                                          should_stop=self.should_stop)
                 if big.kkt is not None:
                     r = big      # certified, or converged short of tol (as _run reports an ill-conditioned system)
             if r is None:
