@@ -196,3 +196,41 @@ def test_a_bad_warm_start_restarts_cold_once_it_has_spent_a_cold_solve(monkeypat
     # a good warm start does not restart
     res = field.solve([0], [1.05], lam * 1.05)
     assert res.status == "solved" and not backend.restarted_cold
+
+
+@pytest.mark.parametrize("work", [1, 1000])
+def test_the_active_set_method_after_a_failed_large_region_solve_gets_as_much_work_again(monkeypatch, work):
+    """When the large-region method's polish does not converge, the active-set method from the guess gets
+    the work the interior point took (in factorisations), not its whole iteration budget: found on a
+    refined face scan (103k vertices, a support of two thirds of the mesh), where both fail and the
+    second ran for over half an hour. Here the large-region method is made to fail after ``work``
+    factorisations: with 1 the active-set method stops short and says why; with 1000 it certifies,
+    and the result counts both runs' work."""
+    from dataclasses import replace
+    from lqh.solvers import interior
+    from lqh.solvers.settings import LocalSettings
+    V, F = lqh.icosphere(4)
+    calls = []
+
+    def fails(prob, guess, *args, **kwargs):
+        calls.append(len(guess))
+        out = interior.LargeResult(np.zeros(0, dtype=np.int64), np.zeros(0))
+        out.it, out.nfact = 0, work
+        return out
+
+    monkeypatch.setattr(interior, "solve_cold", fails)
+    settings = LocalSettings(large_region=replace(interior.SETTINGS, min_guess=10))
+    field = lqh.LocalizedField(V, F, solver="local", settings=settings)
+    lam = lam_for_radius(field.E, 0, 1.0, 0.8)
+    res = field.solve([0], [1.0], lam)
+    assert calls and calls[0] >= 10
+    ref = lqh.LocalizedField(V, F, solver="local").solve([0], [1.0], lam)
+    assert ref.status == "solved" and ref.factorizations > 1       # more than one factorisation's work
+    if work == 1:
+        assert res.status == "solved_fallback"                      # the small mesh's OSQP fallback
+        out = field.backend("local").solve(field.problem([0], [1.0], lam))
+        assert out.status == "inaccurate" and "with as much work again" in out.message
+        assert out.factorizations <= 3                              # 1 + 1 again, plus the step that exceeds it
+    else:
+        assert res.status == "solved" and res.objective == pytest.approx(ref.objective, rel=1e-12)
+        assert res.factorizations >= work

@@ -405,7 +405,7 @@ class LocalBackend:
             self._ep = None
             self._reset_probe()
             S, s = self._guess(prob)
-            r, ls, unsettled = None, self.settings.large_region or interior.SETTINGS, None
+            r, ls, replaced, limit = None, self.settings.large_region or interior.SETTINGS, [], None
             if len(S) >= ls.min_guess and len(S) > ls.max_guess_share * len(prob.free):
                 # a guess covering most of the mesh: a window would be the mesh, and where the
                 # support is the whole mesh PDAS from the guess settles in a step or two. It gets
@@ -413,20 +413,31 @@ class LocalBackend:
                 # the whole mesh, it does not settle, and the interior point takes over.
                 r = self._run(prob, S, s, p, lam, nzC, ls.settle_iter, safe_ok=False, certify=True)
                 if r.status != "solved":
-                    unsettled, r = r, None
+                    replaced.append(r)
+                    r = None
             if r is None and len(S) >= ls.min_guess:
                 # a large predicted region: interior point on a window (the whole mesh when the guess
                 # covers most of it), then an exact polish (lqh.solvers.interior). If the polish does
-                # not converge, the active-set method starts from the guess: the interior point's
-                # signs are then what failed.
+                # not converge, the active-set method starts from the guess (the interior point's
+                # signs are then what failed), with as much work again as the interior point took:
+                # where both fail (signs set by values at rounding level, as on a refined face scan
+                # at a support of two thirds of the mesh), the solve ends in a bounded time
                 big = interior.solve_cold(prob, S, self._is_free, self._pm, nzC, settings=ls,
                                           should_stop=self.should_stop)
                 if big.kkt is not None:
                     r = big      # certified, or converged short of tol (as _run reports an ill-conditioned system)
+                else:
+                    replaced.append(big)
+                    limit = max(self._cost(big.it, big.nfact), 1.0)
             if r is None:
-                r = self._run(prob, S, s, p, lam, nzC, self.settings.max_iter, safe_ok=True, certify=True)
-            if unsettled is not None:           # the short run this result replaces is part of the cold work
-                r.it, r.nfact = r.it + unsettled.it, r.nfact + unsettled.nfact
+                r = self._run(prob, S, s, p, lam, nzC, self.settings.max_iter, safe_ok=True, certify=True,
+                              budget=limit)
+                if r.status == "over budget":
+                    r.status = "inaccurate"
+                    r.msg = ("the large-region method's polish did not converge, nor did the active-set method "
+                             "from the guess with as much work again")
+            for done in replaced:               # the runs this result replaces are part of the cold work
+                r.it, r.nfact = r.it + done.it, r.nfact + done.nfact
             self._cold_cost = self._cost(r.it, r.nfact)
             if self.restarted_cold:
                 r.it, r.nfact = r.it + spent.it, r.nfact + spent.nfact
