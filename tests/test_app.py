@@ -229,6 +229,8 @@ def test_a_drag_from_a_hidden_vertex_is_refused_in_one_line(tmp_path, sphere):
     assert proj[back]["visible"] is False and proj[front]["visible"] is True
     assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
     assert f"vertex {back} is not visible at its pixel" in err and "a press there finds vertex" in err
+    code, ev, err = run_app(tmp_path, [CAM, {"ctrl_click": {"vertex": back}}], mesh=path)
+    assert code == 2 and f"vertex {back} is not visible at its pixel" in err and err.count("\n") == 1, err
 
 
 def test_no_display_says_so_in_one_line(tmp_path):

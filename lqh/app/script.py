@@ -26,7 +26,7 @@ ACTIONS = {
     "select": "[vertex ids]: make these the handles",
     "fix": "[vertex ids]: make these the fixed vertices",
     "drag": '{"from": [x, y], "to": [x, y], "steps": n} or {"vertex": i, "by": [dx, dy], "steps": n}: '
-            'synthetic Ctrl+drag (from a vertex: one visible at its pixel)',
+            'synthetic Ctrl+drag (from a vertex: one visible at its pixel, as for clicks on a vertex)',
     "set": '{"lam": v} or {"radius": v, "mode": ..., "energy": ..., "discretization": ..., "solver": ..., '
            '"use_radius": bool, "brush": v}',
     "wait": '"solve": wait until the newest solve is applied; "ready": until the solver is set up',
@@ -186,8 +186,8 @@ class ScriptRunner:
         return self.app.scene.project(self.vertex(v))
 
     def _check_visible(self, v, xy):
-        """A drag from vertex ``v`` starts where a user would press: at its pixel, which must show it
-        (else the press acts on whatever vertex is drawn there, and the drag moves nothing)."""
+        """A click on vertex ``v``, or a drag from it, presses where a user would: at its pixel, which
+        must show it (else the press acts on whatever vertex is drawn there)."""
         self.app.tick()
         got = self.app.mouse.vertex_at(xy)
         if got != v:
@@ -209,7 +209,12 @@ class ScriptRunner:
         self.app.tick()
 
     def _click(self, arg, mod):
-        self.events(mod, self._pixel(arg["vertex"]) if isinstance(arg, dict) else arg)
+        if isinstance(arg, dict):
+            xy = self._pixel(arg["vertex"])
+            self._check_visible(arg["vertex"], xy)
+        else:
+            xy = arg
+        self.events(mod, xy)
 
     def _ctrl_click(self, arg):
         self._click(arg, self.app.psim.ImGuiMod_Ctrl)
