@@ -183,8 +183,7 @@ class SolverProcess:
     request in flight gets an error reply, and the next request starts a new
     process; the app and its session live on.
 
-    ``fault`` and ``cancel_after`` are passed on to the process's worker (a
-    ``fault`` must be picklable).
+    ``fault`` is passed on to the process's worker (it must be picklable).
     """
 
     def __init__(self, mesh):
@@ -333,8 +332,6 @@ class SolverProcess:
                 self._send(("set", key, value))
 
     fault = property(lambda self: self._settings.get("fault"), lambda self, f: self._set("fault", f))
-    cancel_after = property(lambda self: self._settings.get("cancel_after", float("inf")),
-                            lambda self, s: self._set("cancel_after", s))
 
     def stop(self):
         """Stop the process; returns at once (the child exits in milliseconds, or is terminated)."""

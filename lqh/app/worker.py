@@ -42,7 +42,6 @@ class SolverWorker:
         self._deformers = {}
         self._next_id = 0
         self.fault = None            # tests inject a callable(request) raising here
-        self.cancel_after = float("inf")   # seconds a superseded drag solve may keep running
         self.setting_up = True             # the worker builds the default energy first
         self.stage = None                  # (what the set-up is doing, since when)
         self._boundary = None              # (support, boundary_indices, inside ids) of the last reply
@@ -183,14 +182,14 @@ class SolverWorker:
 
     def _superseded(self):
         """Stop the running solve when a newer request waits and this one is a canonical
-        re-solve (after a drag, a slider or an undo: the newer edit makes it stale) or has
-        already run for ``cancel_after`` seconds (default: never). Drag solves are not
-        cancelled: during a drag a new request comes every frame, and cancelling would
-        starve the solver whenever one solve takes longer than a frame."""
+        re-solve (after a drag, a slider or an undo: the newer edit makes it stale) or was
+        previewed. Other drag solves are not cancelled: during a drag a new request comes
+        every frame, and cancelling would starve the solver whenever one solve takes longer
+        than a frame. What is cancelled depends on the requests, never on how long a solve ran."""
         if self._pending is None:
             return False
-        req, t0 = self._current
-        return req.canonical or self._previewed or time.monotonic() - t0 > self.cancel_after
+        req, _ = self._current
+        return req.canonical or self._previewed
 
     def _deformer(self, p):
         from lqh.deform.deformer import Deformer
