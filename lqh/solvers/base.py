@@ -70,6 +70,51 @@ class RunResult:
         self.beyond = None                 # residual beyond that floor (kkt when not measured)
 
 
+def support_kkt(g, Sl, s, lw, viol):
+    """The whole-mesh KKT residual from a window's gradient ``g = 2 Q u``: stationarity on the
+    support (window positions ``Sl``, signs ``s``) and the violations ``viol`` off it, relative to ``lam w``."""
+    stat = np.abs(g[Sl] + lw[Sl] * s) / lw[Sl]
+    return float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
+
+
+def refine_on_support(solve, Q, uW, Sl, s, lw, free, x, y, viol, tol, steps=3):
+    """Iterative refinement of a converged support's values against the solve's own residual.
+
+    Stationarity on the support holds up to the linear solve's accuracy, and its residual is
+    the solve's residual: up to ``steps`` corrections ``x += solve(-(g_S + lw_S s) / 2)``, each
+    kept only while it lowers the residual and keeps the signs. ``Q`` is the window's matrix,
+    ``uW`` the window's field (updated in place on ``Sl``), ``free`` the window's free mask, ``y =
+    Q uW`` and ``viol`` the violations off the support. Returns ``(x, y, g, viol, kkt)``.
+    """
+    g = 2.0 * y
+    kkt = support_kkt(g, Sl, s, lw, viol)
+    off = free.copy()
+    off[Sl] = False
+    for _ in range(steps):
+        if kkt <= 1e-3 * tol:
+            break
+        x2 = x + solve(-(0.5 * g[Sl] + 0.5 * lw[Sl] * s))
+        uW[Sl] = x2
+        y2 = Q @ uW
+        g2 = 2.0 * y2
+        viol2 = np.zeros(len(uW))
+        viol2[off] = np.maximum(np.abs(g2[off]) - lw[off], 0.0) / lw[off]
+        kkt2 = support_kkt(g2, Sl, s, lw, viol2)
+        if not kkt2 < kkt or np.any(np.sign(x2) != s):
+            uW[Sl] = x
+            break
+        x, y, g, viol, kkt = x2, y2, g2, viol2, kkt2
+    return x, y, g, viol, kkt
+
+
+def certified_status(kkt, beyond, tol):
+    """``(status, message)`` of a converged field whose residual beyond its rounding floor is ``beyond``."""
+    if beyond <= tol:
+        return "solved", ""
+    return "inaccurate", (f"KKT residual {kkt:.1e} > tol, {beyond:.1e} beyond its rounding floor "
+                          f"(ill-conditioned support system)")
+
+
 class CholeskyFactor:
     """A sparse Cholesky factor (CHOLMOD, through ``cholespy``) with SuperLU's ``solve``.
 

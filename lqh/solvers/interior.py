@@ -53,7 +53,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from lqh.core.energy import rounding_gamma
-from lqh.solvers.base import CholeskyFactor, RunResult, splu_spd
+from lqh.solvers.base import CholeskyFactor, RunResult, certified_status, refine_on_support, splu_spd
 from lqh.solvers.kernels import K
 
 _CVX = []
@@ -332,11 +332,6 @@ class LargeResult(RunResult):
         self.windows = []
 
 
-def _kkt(g, Sl, s, lw, viol):
-    stat = np.abs(g[Sl] + lw[Sl] * s) / lw[Sl]
-    return float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
-
-
 def _floor(prob, win, uW, g, Sl, s, viol):
     """(rounding floor, residual beyond it) of the window's field, relative to ``lam w``, as the local
     solver measures them (exact on the whole mesh while the support is in the window's core)."""
@@ -386,35 +381,15 @@ def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None, max_it
         g = 2.0 * y
         if not wrong.any() and not entering.size:
             res.converged = True
-            kkt = _kkt(g, Sl, s, lw, viol)
-            off = win.free.copy()
-            off[Sl] = False
-            for _ in range(3):              # iterative refinement against the solve's own residual
-                if kkt <= 1e-3 * tol or fac is None:
-                    break
-                x2 = x + fac.solve(-(0.5 * g[Sl] + 0.5 * lw[Sl] * s))
-                uW[Sl] = x2
-                y2 = win.Q @ uW
-                g2 = 2.0 * y2
-                viol2 = np.zeros(len(win.W))
-                viol2[off] = np.maximum(np.abs(g2[off]) - lw[off], 0.0) / lw[off]
-                kkt2 = _kkt(g2, Sl, s, lw, viol2)
-                if not kkt2 < kkt or np.any(np.sign(x2) != s):
-                    uW[Sl] = x
-                    break
-                x, y, g, viol, kkt = x2, y2, g2, viol2, kkt2
+            x, y, g, viol, kkt = refine_on_support(None if fac is None else fac.solve, win.Q, uW, Sl, s, lw,
+                                                   win.free, x, y, viol, tol, steps=0 if fac is None else 3)
             res.S, res.s, res.x = S, s, x
             res.kkt = kkt
             res.energy = float(np.dot(uW, y)) + prob.lam * (float(np.dot(win.w[Sl], np.abs(x))) + win.absC)
             # the certificate's test is the residual beyond the rounding floor (lqh.core.energy.Certificate),
             # measured only when the classic residual is near tol
             res.floor, res.beyond = (None, kkt) if kkt <= 0.1 * tol else _floor(prob, win, uW, g, Sl, s, viol)
-            if res.beyond <= tol:
-                res.status, res.msg = "solved", ""
-            else:
-                res.status = "inaccurate"
-                res.msg = (f"KKT residual {kkt:.1e} > tol, {res.beyond:.1e} beyond its rounding floor "
-                           f"(ill-conditioned support system)")
+            res.status, res.msg = certified_status(kkt, res.beyond, tol)
             break
         if not damped:
             sig = hash((S.tobytes(), s.tobytes()))

@@ -84,7 +84,8 @@ from scipy.linalg.lapack import dgetrf as _dgetrf, dgetrs as _dgetrs
 from lqh.solvers._kernels_np import gather, positions   # the index-set helpers both kernel versions share
 from lqh.core.energy import rounding_gamma
 from lqh.solvers.kernels import K
-from lqh.solvers.base import CholeskyFactor, Outcome, RunResult, factor_spd
+from lqh.solvers.base import (CholeskyFactor, Outcome, RunResult, certified_status, factor_spd, refine_on_support,
+                               support_kkt)
 from lqh.solvers.homotopy import ExactPath, PathAborted
 from lqh.solvers import interior
 from lqh.solvers.settings import LocalSettings
@@ -238,13 +239,6 @@ def _apply_events(S, s, verts, signs):
     s2 = np.concatenate([s[keep], signs[add]])
     order = np.argsort(S2)
     return S2[order], s2[order]
-
-
-def _kkt(g, Sl, s, lw, viol):
-    """The whole-mesh KKT residual from the window's gradient ``g = 2 Q u``: stationarity on the
-    support (window positions ``Sl``, signs ``s``) and the violations ``viol`` off it, relative to ``lam w``."""
-    stat = np.abs(g[Sl] + lw[Sl] * s) / lw[Sl]
-    return float(max(stat.max(initial=0.0), viol.max(initial=0.0)))
 
 
 class LocalBackend:
@@ -689,27 +683,10 @@ class LocalBackend:
                 if not certify:
                     res.status = "converged"
                     break
-                # Stationarity on S holds up to the linear solve's accuracy. Its
-                # residual is the solve's residual: refine against it. This and
-                # `viol` are the whole-mesh KKT residual (g vanishes outside W).
-                kkt = _kkt(g, Sl, s, lw, viol)
-                off = win.free.copy()
-                off[Sl] = False
-                for _ in range(3):
-                    if kkt <= 1e-3 * tol:
-                        break
-                    dx, _, _ = self._solve_S(S, -(0.5 * g[Sl] + 0.5 * lw[Sl] * s))
-                    x2 = x + dx
-                    uW[Sl] = x2
-                    y2 = win.Q @ uW
-                    g2 = 2.0 * y2
-                    viol2 = np.zeros(m)
-                    viol2[off] = np.maximum(np.abs(g2[off]) - lw[off], 0.0) / lw[off]
-                    kkt2 = _kkt(g2, Sl, s, lw, viol2)
-                    if not kkt2 < kkt or np.any(np.sign(x2) != s):
-                        uW[Sl] = x
-                        break
-                    x, y, g, viol, kkt = x2, y2, g2, viol2, kkt2
+                # refined against the solve's own residual; with `viol` the whole-mesh KKT
+                # residual (g vanishes outside W)
+                x, y, g, viol, kkt = refine_on_support(lambda r: self._solve_S(S, r)[0], win.Q, uW, Sl, s, lw,
+                                                       win.free, x, y, viol, tol)
                 # the test is the residual beyond the rounding floor (energy.Certificate), which
                 # only the rare residual near or above tol needs measured
                 floor, beyond = (None, kkt) if kkt <= 0.1 * tol else self._floor(win, uW, g, Sl, s, lw, viol)
@@ -719,12 +696,7 @@ class LocalBackend:
                     continue
                 energy = float(np.dot(uW, y)) + lam * (float(np.dot(win.w[Sl], np.abs(x))) + absC)
                 res.floor, res.beyond = floor, beyond
-                if beyond <= tol:
-                    res.status, res.msg = "solved", ""
-                else:
-                    res.status = "inaccurate"
-                    res.msg = (f"KKT residual {kkt:.1e} > tol, {beyond:.1e} beyond its rounding floor "
-                               f"(ill-conditioned support system)")
+                res.status, res.msg = certified_status(kkt, beyond, tol)
                 break
             self.trace.append((len(S), int(wrong.sum()), int(entering.size), safe))
             changes = int(wrong.sum()) + int(entering.size)
@@ -821,7 +793,7 @@ class LocalBackend:
             win.Q.indptr, win.Q.indices, win.Q.data, uC, Sl, x, s, lw, win.w, win.free, min(tol, 1e-6) * 1e-3)
         if wrong.any() or entering.size:
             return None
-        kkt = _kkt(2.0 * y, Sl, s, lw, viol)
+        kkt = support_kkt(2.0 * y, Sl, s, lw, viol)
         if not kkt <= self.settings.end_margin * tol:
             return None
         r = RunResult(S, s)
