@@ -233,3 +233,14 @@ def test_a_deformation_at_the_floor_is_solved(mask_case, canonical):
     assert out.kkt_residual > 1e-6                          # what the classic test alone refuses
     assert out.summary()["certified_by_floor"] is True
     np.testing.assert_allclose(out.U, np.outer(res.u, offset), atol=1e-9 * np.abs(offset).max())
+
+
+def test_the_deform_cli_says_when_the_floor_certified_a_field(tmp_path, capsys):
+    """The text line names the floor when the classic residual above tol was certified by it."""
+    V, F = mask()
+    path = tmp_path / "mask.obj"
+    write_mesh(path, V, F)
+    code = cli.main(["deform", str(path), "--handle", str(handle(V)), "--offset", "0", "0", "0.05", "--mode", "field",
+                     "--lam", "1", "-o", str(tmp_path / "d.obj")])
+    cap = capsys.readouterr()
+    assert code == 0 and "solved" in cap.out and "(certified at its rounding floor)" in cap.out, cap.out + cap.err

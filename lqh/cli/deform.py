@@ -127,7 +127,8 @@ def cmd_deform(args):
         lam = "" if res.lam is None else f" lam={res.lam:.4g}"
         print(f"{args.mode} deformation{lam}: {res.status} by {res.solver}, {res.moved_vertices}/{len(mesh.V)} "
               f"vertices moved, radius {res.radius:.3g} of the diagonal, max displacement "
-              f"{res.max_displacement:.4g}, KKT residual {res.kkt_residual:.1e}, {res.solve_seconds * 1e3:.1f} ms "
+              f"{res.max_displacement:.4g}, KKT residual {res.kkt_residual:.1e}"
+              f"{' (certified at its rounding floor)' if res.certified_by_floor else ''}, {res.solve_seconds * 1e3:.1f} ms "
               f"-> {'nothing written' if failed else args.output}")
     if not res.ok:
         what = "nothing written" if failed else f"written to {args.output} anyway"
