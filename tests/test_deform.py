@@ -475,3 +475,21 @@ def test_radius_guess_picks_the_trials_and_radius_tol_ends_the_search():
     # a plain search to the default 2% from the scaling law, on another deformer
     plain = Deformer(V, F).set_handles([[0]]).deform(offsets=[off], radius=0.3)
     assert plain.radius_trials[0][0] != 3e4 and abs(plain.radius - 0.3) <= 0.02 * 0.3
+
+
+def test_radius_control_stopped_by_its_first_step_does_not_blame_the_mesh(monkeypatch):
+    """A first step whose solve is not certified ends the search there, and the message says so
+    (the 194k-vertex refined horse at radius 0.5 said "the closest this mesh allows")."""
+    from lqh.core.fields import LocalizedField
+    V, F = lqh.icosphere(4)
+    real = LocalizedField.solve
+
+    def fails(self, *args, **kwargs):
+        res = real(self, *args, **kwargs)
+        res.status, res.message = "inaccurate", "planted failure"
+        return res
+
+    monkeypatch.setattr(LocalizedField, "solve", fails)
+    r = Deformer(V, F, mode="grouped").set_handles([[0]]).deform(offsets=[[0.0, 0.0, 0.05]], radius=0.6)
+    assert r.status == "inaccurate" and r.solves == 1
+    assert "radius control stopped at its first step" in r.message and "closest this mesh allows" not in r.message

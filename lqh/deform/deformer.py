@@ -711,6 +711,8 @@ class Deformer:
                 status = max((p.status for p in parts), key=_STATUS_ORDER.index)
                 self._search_note = f"radius control stopped where the next step's solve was {status}" + (
                     f" ({why})" if why else "")
+            elif not ok:                       # the first step: its own message says why
+                self._search_note = "radius control stopped at its first step, whose solve was not certified"
             if err <= self._radius_tol or not ok:
                 break
             if e > R:
