@@ -254,3 +254,39 @@ def test_a_guess_covering_most_of_the_mesh_that_overshoots_the_support():
     assert res.iterations < 60
     cert = kkt_certificate(prob.Q, prob.w, prob.lam, res.u, prob.free)
     assert cert.certifies(prob.tol)
+
+
+def test_a_re_solve_of_a_large_region_grows_its_window_from_the_last_support(forced, monkeypatch):
+    """A large region re-solved at lam +10%, back, p +5% and lam -10%: each cold solve of the method
+    is seeded by the last optimum's support (its window holds that support, and is grown by the
+    scaling law's area ratio when the region grows), and each field matches the reference."""
+    seen = []
+    real = interior.solve_cold
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("previous"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(interior, "solve_cold", spy)
+    V, F = icosphere(4)
+    field = LocalizedField(V, F)
+    backend = field.backend("local")
+    monkeypatch.setattr(backend.settings, "warm_max_support", 0)     # every re-solve of this region cold
+    lam = _lam(field, 0, 1.0, 0.3)
+    last = field.solve([0], [1.0], lam)
+    assert seen == [None]                                   # the first solve: the scaling-law guess
+    for p, lam_k, grows in ((1.0, 1.1 * lam, False), (1.0, lam, True), (1.05, lam, True), (1.05, lam / 1.1, True)):
+        prob = field.problem([0], [p], lam_k)
+        res = field.solve([0], [p], lam_k)
+        assert res.status == "solved"
+        assert_matches_reference(prob, res.u)
+        previous = seen[-1]
+        assert previous is not None
+        np.testing.assert_array_equal(previous[0], np.setdiff1d(last.support, [0]))
+        assert (previous[1] > 1.0) == grows
+        first = forced[-1].windows[0]
+        assert first >= len(previous[0])
+        last = res
+    # a region shrinking below previous_min_growth of its area: the guess's window again
+    field.solve([0], [1.05], 4 * lam)
+    assert seen[-1] is None

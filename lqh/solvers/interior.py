@@ -95,6 +95,17 @@ class LargeRegionSettings:
         the law predicts; 1.75 leaves 25% beyond that prediction.
     regrow_size : when the support reaches the window's edge, the new window
         is the support grown to this many times its size.
+    previous_size : a re-solve from a previous optimum whose support was large
+        (a changed lam or p, which the local solver does not follow along the
+        path there) takes as its window that support grown to this many times
+        its size, times the growth of the support's area the scaling law
+        predicts when the region grows. The previous support has the region's
+        true shape, which a disk does not (a face scan's regions are
+        elongated), so the window can be tighter than ``window_size`` makes
+        it, and is cut less often.
+    previous_min_growth : the previous support seeds the window only when the
+        law predicts at least this share of its area; a region shrinking more
+        gets the guess's window, which is then the smaller.
     margin : rings of ``Q``'s pattern around the support in a polish window,
         and the clearance the interior point's support must keep from its
         window's edge.
@@ -112,6 +123,8 @@ class LargeRegionSettings:
     settle_iter: int = 5
     window_size: float = 1.75
     regrow_size: float = 1.5
+    previous_size: float = 1.1
+    previous_min_growth: float = 0.5
     margin: int = 3
     ipm_iter: int = 60
     polish_iter: int = 40
@@ -433,20 +446,26 @@ def _grow(L, seeds, size, min_rings, pm):
 
 
 # ----- the method ------------------------------------------------------------------------------
-def solve_cold(prob, guess, is_free, pm, nzC, settings=None, should_stop=None):
+def solve_cold(prob, guess, is_free, pm, nzC, settings=None, should_stop=None, previous=None):
     """Cold solve from the scaling-law guess ``guess`` (sorted vertices): window, interior point, polish.
 
     ``is_free`` : (n,) bool mask of ``prob.free``; ``pm`` : an all -1 int
     scratch of n entries (the local solver's position map); ``nzC`` : the
     sorted constraints with non-zero values; ``should_stop`` : optional callable, True raises
-    :class:`lqh.errors.Cancelled` (checked once per iteration). Returns a :class:`LargeResult`.
+    :class:`lqh.errors.Cancelled` (checked once per iteration); ``previous`` : optional
+    ``(support, area growth)`` of a previous optimum of the same constraint set, whose support
+    then seeds the first window instead of the guess (``previous_size``). Returns a :class:`LargeResult`.
     """
     st = settings or SETTINGS
     Q = prob.Q
     L = prob.E.L if prob.E is not None else Q
     res = LargeResult(np.zeros(0, dtype=np.int64), np.zeros(0))
-    seeds = np.union1d(np.asarray(guess, dtype=np.int64), nzC).astype(np.int64)
-    target = st.window_size * len(seeds)
+    if previous is not None:
+        seeds = np.union1d(np.asarray(previous[0], dtype=np.int64), nzC).astype(np.int64)
+        target = st.previous_size * max(1.0, float(previous[1])) * len(seeds)
+    else:
+        seeds = np.union1d(np.asarray(guess, dtype=np.int64), nzC).astype(np.int64)
+        target = st.window_size * len(seeds)
     for k in range(st.regrow + 1):
         W = _grow(L, seeds, target, st.margin, pm)
         Wf = W[is_free[W]]

@@ -369,6 +369,12 @@ class LocalBackend:
             u[S] = x
             return Outcome(u, 0, "solved", "", kkt=kkt, objective=energy, support=_merge(S, nzC),
                            floor=floor, beyond_floor=beyond)
+        ls = self.settings.large_region or interior.SETTINGS
+        previous = None
+        if warm is not None and len(warm[0]) >= ls.min_guess:
+            # should this solve be cold, the large-region method's window is grown from the last support
+            # (LargeRegionSettings.previous_size)
+            previous = self._previous_window(prob, warm, ls)
         if warm is not None:
             p0, lam0 = warm[3], warm[4]
             scale = max(float(np.abs(p0).max(initial=0.0)), float(np.abs(p).max(initial=0.0)), 1e-300)
@@ -379,9 +385,8 @@ class LocalBackend:
                 warm = None
         if warm is not None and len(warm[0]) >= self.settings.warm_max_support:
             # a large region: following the path from the last optimum costs several cold solves
-            # (its rim's sign bands change at every step), so solve cold, from the scaling law's
-            # guess rather than a window around the last support, which is larger than the guess
-            # (LocalSettings.warm_max_support)
+            # (its rim's sign bands change at every step), so solve cold, with the large-region method
+            # in a window around the last support (LocalSettings.warm_max_support)
             warm = None
         self.restarted_cold = False
         if warm is not None:
@@ -399,7 +404,7 @@ class LocalBackend:
             self._ep = None
             self._reset_probe()
             S, s = self._guess(prob)
-            r, ls, replaced, limit = None, self.settings.large_region or interior.SETTINGS, [], None
+            r, replaced, limit = None, [], None
             if len(S) >= ls.min_guess and len(S) > ls.max_guess_share * len(prob.free):
                 # a guess covering most of the mesh: a window would be the mesh, and where the
                 # support is the whole mesh PDAS from the guess settles in a step or two. It gets
@@ -417,7 +422,7 @@ class LocalBackend:
                 # where both fail (signs set by values at rounding level, as on a refined face scan
                 # at a support of two thirds of the mesh), the solve ends in a bounded time
                 big = interior.solve_cold(prob, S, self._is_free, self._pm, nzC, settings=ls,
-                                          should_stop=self.should_stop)
+                                          should_stop=self.should_stop, previous=previous)
                 if big.kkt is not None:
                     r = big      # certified, or converged short of tol (as _run reports an ill-conditioned system)
                 else:
@@ -449,6 +454,22 @@ class LocalBackend:
         self._warm = (r.S, r.s, r.x, p.copy(), lam, prob.tol, r.kkt, r.energy, r.floor, r.beyond)
         return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact, kkt=r.kkt,
                        objective=r.energy, support=_merge(r.S, nzC), floor=r.floor, beyond_floor=r.beyond)
+
+    @staticmethod
+    def _previous_window(prob, warm, ls):
+        """``(support, area growth)`` for :func:`lqh.solvers.interior.solve_cold` from the last optimum
+        ``warm``: the growth is the square of the largest ratio of the scaling law's radii (new over
+        old) at the handles. None when the law cannot say (no energy, a handle was or is zero), or when
+        the region shrinks below ``ls.previous_min_growth`` of its area (the scaling-law guess's window
+        is then the tighter one)."""
+        p0, lam0 = warm[3], warm[4]
+        if prob.E is None or not np.all((p0 != 0) == (prob.p != 0)) or not np.any(prob.p != 0):
+            return None
+        nz = prob.p != 0
+        h = prob.C[nz]
+        grow = support_radius(prob.E, h, np.abs(prob.p[nz]), prob.lam) / support_radius(prob.E, h, np.abs(p0[nz]), lam0)
+        area = float(np.max(grow)) ** 2
+        return (warm[0], area) if area >= ls.previous_min_growth else None
 
     def _cost(self, iterations, factorizations):
         """A solve's work in factorisations: each iteration counts as ``settings.iteration_cost``."""
