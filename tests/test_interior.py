@@ -92,8 +92,31 @@ def test_a_window_too_small_is_regrown(forced, monkeypatch):
     lam = _lam(field, 0, 1.0, 0.2)
     backend = field.backend("local")
     monkeypatch.setattr(backend, "guess_shrink", 0.3)
+    starts = []
+    real_ipm = interior.interior_point
+
+    def spy(*args, **kwargs):
+        starts.append(kwargs.get("start"))
+        return real_ipm(*args, **kwargs)
+
+    monkeypatch.setattr(interior, "interior_point", spy)
     _check(field, [0], [1.0], lam, forced)
     assert len(forced[-1].windows) > 1
+    # the first window starts at Mehrotra's point, every grown one from the last window's checkpoint
+    assert starts[0] is None and all(s is not None for s in starts[1:len(forced[-1].windows)])
+
+
+def test_an_iterate_carried_to_a_larger_window_keeps_its_values_and_centres_the_new_vertices():
+    a, b, za, zb = (np.array(v, dtype=float) for v in ([1.0, 2.0, 3.0], [0.5, 0.1, 0.2], [0.1, 0.2, 0.3], [4.0, 5.0, 6.0]))
+    it = interior.Iterate(a, b, za, zb)
+    assert it.mu == pytest.approx((a @ za + b @ zb) / 6)
+    lw = np.array([7.0, 8.0, 9.0, 10.0])
+    out = it.on(np.array([2, 5, 9]), np.array([1, 2, 9, 11]), lw)
+    np.testing.assert_array_equal(out.a[[1, 2]], a[[0, 2]])
+    np.testing.assert_array_equal(out.zb[[1, 2]], zb[[0, 2]])
+    for j in (0, 3):                               # new vertices: at zero, multipliers lw, a za = b zb = mu
+        assert out.a[j] == out.b[j] and out.za[j] == out.zb[j] == lw[j]
+        assert out.a[j] * out.za[j] == pytest.approx(it.mu)
 
 
 def test_without_cholmod_the_other_factors_serve(forced, monkeypatch):

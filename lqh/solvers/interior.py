@@ -30,7 +30,10 @@ has a method whose cost is a fixed, small number of factorisations:
 4. If the interior point's support reaches the window's last ring (the
    window may have cut it), the polish gets ``edge_polish`` steps; if that
    does not certify, the window is grown around where the polish got to and
-   step 2 repeats, at most ``regrow`` times.
+   step 2 repeats, at most ``regrow`` times. The grown window's interior
+   point goes on from the last one's iterate at a moderate gap (its
+   ``checkpoint``, the new vertices started at zero and centred), not from
+   a fresh start: about half the iterations.
 
 If the polish does not converge, the local solver's active-set method goes
 on from where it got to.
@@ -114,6 +117,13 @@ class LargeRegionSettings:
         undamped iterations (or a repeated active set) each iteration applies
         only the larger half of its changes.
     regrow : times the window may be grown when the support reaches its edge.
+    checkpoint_mu : the iterate at which a grown window's interior point goes
+        on: the first whose gap fell to this share of the largest ``lam w``
+        in the last window (the support forms below it). Earlier iterates are far
+        from the support; later ones (near the boundary of the positive
+        orthant) do not take the new vertices well: on a face scan at a 5.6k
+        support, from gaps of 4e-4 / 3e-6 / 5e-8 / 5e-11 the grown window took
+        12 / 14 / 33 / 60 iterations, against 23 from Mehrotra's start.
     edge_polish : polish steps tried on a support that reached its window's
         edge before the window is grown.
     """
@@ -130,6 +140,7 @@ class LargeRegionSettings:
     polish_iter: int = 40
     full_steps: int = 8
     regrow: int = 3
+    checkpoint_mu: float = 1e-3
     edge_polish: int = 4
 
 
@@ -241,7 +252,39 @@ def _check_stop(should_stop):
 
 
 # ----- the interior point ----------------------------------------------------------------------
-def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
+class Iterate:
+    """An interior-point iterate in the problem's own (unscaled) variables: ``u = a - b`` and the
+    multipliers ``za, zb``, all positive, with their mean complementarity ``mu``."""
+
+    def __init__(self, a, b, za, zb):
+        self.a, self.b, self.za, self.zb = a, b, za, zb
+        self.mu = float(a @ za + b @ zb) / (2 * len(a)) if len(a) else 0.0
+
+    def on(self, W_old, W_new, lw_new):
+        """This iterate (over the sorted vertices ``W_old``) carried to the window ``W_new``: the shared
+        vertices keep their values; a new vertex starts at zero and centred, ``a = b = mu / lw`` with
+        multipliers ``lw`` (the dual of a vertex at zero)."""
+        pos = _positions(W_old, W_new)
+        old = pos >= 0
+        out = []
+        for v, fill in ((self.a, self.mu / lw_new), (self.b, self.mu / lw_new), (self.za, lw_new), (self.zb, lw_new)):
+            x = np.array(fill, dtype=np.float64)
+            x[old] = v[pos[old]]
+            out.append(x)
+        return Iterate(*out)
+
+
+class IPMRun:
+    """What :func:`interior_point` ended with: ``signs`` (k,) in {-1, 0, 1}, ``iterations``,
+    ``factorizations`` and ``checkpoint`` (the first :class:`Iterate` whose ``mu`` fell to
+    ``checkpoint_mu`` of the largest ``lw``, or None)."""
+
+    def __init__(self, signs, iterations, factorizations, checkpoint):
+        self.signs, self.iterations, self.factorizations = signs, iterations, factorizations
+        self.checkpoint = checkpoint
+
+
+def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None, start=None, checkpoint_mu=None):
     """Mehrotra predictor-corrector for ``min u^T Qw u + q^T u + sum lw |u|`` (u unconstrained).
 
     With ``u = a - b``, ``a, b >= 0`` and multipliers ``za, zb``, each Newton
@@ -255,7 +298,12 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
     support leave ~10k signs of the rim's faint bands wrong, which the polish
     does not settle in 40 steps (with the tighter gap it certifies in one).
 
-    Returns ``(signs (k,) in {-1, 0, 1}, iterations, factorisations)``.
+    ``start`` : an :class:`Iterate` to start from instead of Mehrotra's point
+    (one carried from a smaller window, still well inside the central path's
+    neighbourhood). ``checkpoint_mu`` : keep the first iterate whose gap falls
+    to this share of the largest ``lw``.
+
+    Returns an :class:`IPMRun`.
     """
     k = Qw.shape[0]
     d = 1.0 / np.sqrt(Qw.diagonal())
@@ -266,24 +314,17 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
     diag_pos = np.flatnonzero(rows == Qs.indices)
     base = 2.0 * Qs.data
     scale = float(np.max(ls))
-    # Starting point (Mehrotra's heuristic): u0 minimises the quadratic part alone (one solve with
-    # the pattern's analysis, reused below), split into a, b; multipliers at lam w, so that the
-    # dual residuals' sum r1 + r2 = 2 ls - za - zb is zero from the start; then both shifted so
-    # that no product a_i za_i is far from the mean. (A uniform start, a = b = 1 and z = max(ls),
-    # spends the first ~15 steps at step lengths 0.005-0.3 on the horse.)
     fac = SymbolicCholesky(sp.csr_matrix((base, Qs.indices, Qs.indptr), shape=(k, k)))
-    u0 = fac.solve(-qs)
-    a, b = np.maximum(u0, 0.0), np.maximum(-u0, 0.0)
-    za, zb = ls.copy(), ls.copy()
-    xz = float(a @ za + b @ zb)
-    da0 = 0.5 * xz / float(za.sum() + zb.sum()) + 1e-12 * max(float(np.abs(u0).max()), 1.0)
-    dz0 = 0.5 * xz / float(a.sum() + b.sum() + 2 * k * da0)
-    a, b, za, zb = a + da0, b + da0, za + dz0, zb + dz0
+    if start is not None:
+        a, b, za, zb = start.a / d, start.b / d, start.za * d, start.zb * d
+    else:
+        a, b, za, zb = _mehrotra_start(fac, qs, ls)
     N = 2 * k
     last = None
     stable = 0
     it = 0
     nfact = 1
+    checkpoint = None
     pattern = np.zeros(k, dtype=np.int8)
 
     def step_to_bound(x, dx):
@@ -297,6 +338,8 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
         r2 = -gq + ls - zb
         mu = (a @ za + b @ zb) / N
         pattern = (a > za).astype(np.int8) - (b > zb).astype(np.int8)
+        if checkpoint is None and checkpoint_mu is not None and mu <= checkpoint_mu * scale:
+            checkpoint = Iterate(a * d, b * d, za / d, zb / d)
         stable = stable + 1 if last is not None and np.array_equal(pattern, last) else 0
         last = pattern
         if mu < 1e-12 * scale or (stable >= 2 and mu < 1e-8 * scale):
@@ -330,7 +373,23 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None):
         a, b, za, zb = a + al * da, b + al * db, za + al * dza, zb + al * dzb
         if trace is not None:
             trace.append((mu / scale, al, int(np.count_nonzero(pattern))))
-    return pattern.astype(np.float64), it, nfact
+    return IPMRun(pattern.astype(np.float64), it, nfact, checkpoint)
+
+
+def _mehrotra_start(fac, qs, ls):
+    """Mehrotra's starting point (scaled variables): ``u0`` minimises the quadratic part alone (one
+    solve with the pattern's analysis, reused by the iterations), split into a, b; multipliers at
+    lam w, so that the dual residuals' sum r1 + r2 = 2 ls - za - zb is zero from the start; then both
+    shifted so that no product a_i za_i is far from the mean. (A uniform start, a = b = 1 and
+    z = max(ls), spends the first ~15 steps at step lengths 0.005-0.3 on the horse.)"""
+    k = len(qs)
+    u0 = fac.solve(-qs)
+    a, b = np.maximum(u0, 0.0), np.maximum(-u0, 0.0)
+    za, zb = ls.copy(), ls.copy()
+    xz = float(a @ za + b @ zb)
+    da0 = 0.5 * xz / float(za.sum() + zb.sum()) + 1e-12 * max(float(np.abs(u0).max()), 1.0)
+    dz0 = 0.5 * xz / float(a.sum() + b.sum() + 2 * k * da0)
+    return a + da0, b + da0, za + dz0, zb + dz0
 
 
 # ----- the exact polish ------------------------------------------------------------------------
@@ -466,25 +525,29 @@ def solve_cold(prob, guess, is_free, pm, nzC, settings=None, should_stop=None, p
     else:
         seeds = np.union1d(np.asarray(guess, dtype=np.int64), nzC).astype(np.int64)
         target = st.window_size * len(seeds)
+    carry = None            # (free vertices, checkpoint) of the last window
     for k in range(st.regrow + 1):
         W = _grow(L, seeds, target, st.margin, pm)
         Wf = W[is_free[W]]
         win = _Window(prob, W, is_free, pm)
         fpos = _positions(W, Wf)
         Qff = win.Q[fpos][:, fpos]
-        signs, its, nf = interior_point(Qff, 2.0 * win.qc[fpos], win.lw[fpos], st.ipm_iter, should_stop)
-        res.ipm_iterations += its
-        res.nfact += nf
+        # a grown window's interior point goes on from the last window's checkpoint
+        run = interior_point(Qff, 2.0 * win.qc[fpos], win.lw[fpos], st.ipm_iter, should_stop,
+                             start=None if carry is None else carry[1].on(carry[0], Wf, win.lw[fpos]),
+                             checkpoint_mu=st.checkpoint_mu)
+        res.ipm_iterations += run.iterations
+        res.nfact += run.factorizations
         res.windows.append(len(Wf))
-        nz = signs != 0
-        S, s = Wf[nz], signs[nz]
+        nz = run.signs != 0
+        S, s = Wf[nz], run.signs[nz]
+        carry = None if run.checkpoint is None else (Wf, run.checkpoint)
         # A window that cut the support shows it: the support reaches the window's last ring of mesh
         # edges. The polish may still settle a support cut by a ring or two in a few steps (each one
-        # support-sized factorisation, against ~15 window-sized ones for a new interior point), so it
-        # tries `edge_polish` steps first; the window then grows around where it got to.
-        edge = ~K.submatrix(L.indptr, L.indices, L.data, W, pm)[3]
-        cut = bool(edge[_positions(W, S)].any())
-        last = k == st.regrow or not cut
+        # support-sized factorisation), so it tries `edge_polish` steps first; the window then grows
+        # around where it got to.
+        edge = ~K.submatrix(L.indptr, L.indices, L.data, W, pm)[3][fpos]
+        last = k == st.regrow or not bool(edge[nz].any())
         polish(prob, S, s, is_free, pm, nzC, st, res, should_stop,
                max_iter=st.polish_iter if last else st.edge_polish)
         if last or res.status == "solved":
