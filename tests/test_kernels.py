@@ -276,12 +276,22 @@ def test_exact_path_kernels_match_numpy(seed):
         same(tuple(out[0]), tuple(out[1]))
 
 
+def same_bits(a, b):
+    """Same shape, dtype and bytes (signed zeros included)."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape and a.dtype == b.dtype
+    ba, bb = np.frombuffer(a.tobytes(), np.uint8), np.frombuffer(b.tobytes(), np.uint8)
+    assert np.array_equal(ba, bb), np.unique(np.flatnonzero(ba != bb) // max(a.itemsize, 1))[:10]
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_exact_update_compiled_matches_uncompiled(seed):
-    """The exact path's state update (one source, _exact_apply.py) gives the same state compiled
-    and uncompiled, through watch calls and the four kinds of event."""
+    """The exact path's state update gives the same bits compiled (the loops of _exact_apply.py),
+    in numpy (the whole-array version of _kernels_np) and as the loops run uncompiled, through
+    watch calls and the four kinds of event."""
     import copy
     import scipy.sparse as sp
+    from lqh.solvers import _exact_apply
     rng = np.random.default_rng(seed)
     m, nb, ncol = 30, 20, 12
     A = sp.random(m, m, density=0.15, random_state=seed, format="csr")
@@ -310,7 +320,9 @@ def test_exact_update_compiled_matches_uncompiled(seed):
                  ktz=rng.normal(size=(ncol, 2)), sB=rng.choice([-1.0, 0.0, 1.0], nb), wB=rng.random(nb) + 0.5,
                  cnt=np.array([2, 0, 0, 0], dtype=np.int64))
     order = list(state)
-    runs = [copy.deepcopy(state), copy.deepcopy(state)]
+    impls = (JIT.exact_update, NP.exact_update, _exact_apply.exact_update)
+    assert NP.exact_update is not _exact_apply.exact_update
+    runs = [copy.deepcopy(state) for _ in impls]
     off = np.flatnonzero(~inS)
     sup_b = np.flatnonzero(inS & (bposW >= 0))
     off_a = off[bposW[off] < 0]
@@ -324,10 +336,11 @@ def test_exact_update_compiled_matches_uncompiled(seed):
     calls.append((0, int(sup_b[-1]), -1.0, 2, 0.0, 0.0, e))         # the row of B comes back
     for call in calls:
         outs = [f(*call, 1.5, 0.2, A.indptr, A.indices, A.data, np.ones(m, dtype=bool),
-                  *[st[k] for k in order]) for f, st in ((JIT.exact_update, runs[0]), (NP.exact_update, runs[1]))]
-        assert outs[0] == outs[1] == 0
+                  *[st[k] for k in order]) for f, st in zip(impls, runs)]
+        assert outs[0] == outs[1] == outs[2] == 0
         for k in order:
-            same(runs[0][k], runs[1][k])
+            same_bits(runs[0][k], runs[2][k])
+            same_bits(runs[1][k], runs[2][k])
     assert runs[0]["cnt"][1] > 0 and runs[0]["cnt"][2] > 0            # rows were watched
     # and the Schur inverse is still the inverse of M on the border
     k = runs[0]["cnt"][0]

@@ -1,9 +1,13 @@
 """The exact path's state update for one event (homotopy.py), in one pass over its arrays.
 
 Plain Python on numpy arrays, written so that numba compiles it as it is:
-:mod:`lqh.solvers._kernels` compiles this very function, the numpy kernel
-set (:mod:`lqh.solvers._kernels_np`) runs it uncompiled. One source, so the
-two cannot drift apart. No numba import here.
+:mod:`lqh.solvers._kernels` compiles this very function. Uncompiled, its
+loops over the ``O(|J|^2)`` entries of the Schur inverse would be slow, so the
+numpy kernel set (:mod:`lqh.solvers._kernels_np`) has its own version of it
+in whole-array operations that round every entry in the same order as these
+loops; run uncompiled, this function is the reference both are tested against
+bit for bit (tests/test_kernels.py, tests/test_kernel_reference.py). No numba
+import here.
 
 State (all arrays with spare capacity; ``cnt`` = [nj, nwr, no, nog]):
 window rows ``inS, sW, wt, ot, bposW``; watched support rows ``wbuf[:nwr]``

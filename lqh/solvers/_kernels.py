@@ -562,7 +562,8 @@ def path_next(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, d
     return best, orows[ib - nx], signs[ib - nx], pend_rows, pend_add
 
 
-# the exact path's state update: one source for both kernel sets (see _exact_apply.py)
+# the exact path's state update, compiled from the loops of _exact_apply.py (numpy's kernel set
+# has a whole-array version of it with the same bits)
 exact_update = njit(**_JIT)(_exact_update_py)
 
 

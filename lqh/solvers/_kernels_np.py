@@ -4,17 +4,155 @@ Short-lived processes (the one-shot ``lqh field|deform|merge|figures``
 commands) use these: loading numba and its cached kernels, once per process,
 costs more than it saves over a solve or two (README, "Kernels"). They are
 also the reference the compiled kernels are tested against
-(tests/test_kernels.py).
+(tests/test_kernels.py), except the exact path's update (:func:`exact_update`):
+both its versions are checked against the loops of
+:mod:`lqh.solvers._exact_apply` run uncompiled.
 """
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
 
-from lqh.solvers import _exact_apply
 
-# the exact path's state update: the same source runs compiled in _kernels
-exact_update = _exact_apply.exact_update
+
+def _row_sums(P):
+    """Each row of ``P`` summed left to right from 0.0, the order of the loop
+    ``acc = 0.0; for b: acc += P[a, b]`` (a BLAS product or ``np.sum`` would pair the terms
+    differently and change the last bits). Overwrites ``P``."""
+    if P.shape[1] == 0:
+        return np.zeros(P.shape[0])
+    P[:, 0] += 0.0                     # 0.0 + -0.0 is +0.0, as the loop's first step makes it
+    return np.add.accumulate(P, axis=1)[:, -1]
+
+
+def _first_seen(rows):
+    """``rows`` without repeats, each where it first occurs (the order of a loop that marks them)."""
+    if len(rows) < 2:
+        return rows
+    _, first = np.unique(rows, return_index=True)
+    return rows[np.sort(first)]
+
+
+def exact_update(mode, i, sg, col, rj0, rjd, rows, lam0, dlam,
+                 Qp, Qi, Qx, free, inS, sW, wt, ot, bposW,
+                 wbuf, ZWb, zWb, obuf, grb, gcb, gvb,
+                 J, rJ, arow, colpos, H, M, Zt, z, ktz, sB, wB, cnt):
+    """:func:`lqh.solvers._exact_apply.exact_update` in whole-array operations, with the same
+    arguments, the same in-place changes and the same return value, bit for bit.
+
+    The loop version, uncompiled, spends its time in Python loops over the
+    ``O(|J|^2)`` entries of ``H``; here each of its statements becomes one
+    array operation that rounds every entry as the loop does: products and
+    updates entry by entry, and every sum in the loop's left-to-right order
+    (:func:`_row_sums`), never a BLAS product.
+    """
+    nj, nwr, no, nog = int(cnt[0]), int(cnt[1]), int(cnt[2]), int(cnt[3])
+    ws = np.empty(0, dtype=np.int64)
+    wo = np.empty(0, dtype=np.int64)
+    if mode == 1:
+        ws = rows
+    elif mode == 2:
+        wo = rows
+    else:
+        bp = bposW[i]
+        nbr = Qi[Qp[i]:Qp[i + 1]].astype(np.int64)
+        if sg == 0.0 and bp >= 0 or sg != 0.0 and bp < 0:
+            # a border column joins: bordering of H^-1
+            k = nj
+            h = M[J[:k], col]
+            u = _row_sums(H[:k, :k] * h)
+            hu = float(_row_sums((h * u)[None, :])[0])
+            delta = M[col, col] - hu
+            if not abs(delta) > 1e-13 * (abs(M[col, col]) + abs(hu)):
+                return 1
+            inv = 1.0 / delta
+            H[:k, :k] += np.outer(inv * u, u)
+            H[:k, k] = -u * inv
+            H[k, :k] = -u * inv
+            H[k, k] = inv
+            J[k] = col
+            if sg == 0.0:
+                rJ[k, 0] = 0.0
+                rJ[k, 1] = 0.0
+                arow[k] = -1
+            else:
+                rJ[k, 0] = rj0
+                rJ[k, 1] = rjd
+                arow[k] = i
+            colpos[col] = k
+            ZWb[:nwr, k] = Zt[col, bposW[wbuf[:nwr]]]
+            nj = k + 1
+        else:
+            # a border column leaves: the last takes its place, then H^-1 is downdated
+            q = colpos[col]
+            colpos[col] = -1
+            k = nj - 1
+            if q != k:
+                last = J[k]
+                J[q] = last
+                rJ[q, 0] = rJ[k, 0]
+                rJ[q, 1] = rJ[k, 1]
+                arow[q] = arow[k]
+                colpos[last] = q
+                H[[q, k], :k + 1] = H[[k, q], :k + 1]
+                H[:k + 1, [q, k]] = H[:k + 1, [k, q]]
+                ZWb[:nwr, q] = ZWb[:nwr, k]
+            piv = -1.0 / H[k, k]
+            hk = H[:k, k].copy()
+            H[:k, :k] += np.outer(piv * hk, hk)
+            nj = k
+        if sg == 0.0:                       # leaves: it is now off the support
+            inS[i] = False
+            sW[i] = 0.0
+            if free[i] and not ot[i]:
+                wo = np.array([i], dtype=np.int64)
+            ws = nbr[inS[nbr] & ~wt[nbr]]
+        else:                               # enters
+            inS[i] = True
+            sW[i] = sg
+            if bp >= 0:
+                # its row of r_B now counts, with the new sign
+                ds = sg - sB[bp]
+                sB[bp] = sg
+                d0 = -0.5 * wB[bp] * ds * lam0
+                dd = -0.5 * wB[bp] * ds * dlam
+                if d0 != 0.0 or dd != 0.0:
+                    nz, nk = len(z), len(ktz)
+                    zc = Zt[col, :nz]
+                    z[:, 0] += zc * d0
+                    z[:, 1] += zc * dd
+                    mc = M[:nk, col]
+                    ktz[:, 0] -= mc * d0
+                    ktz[:, 1] -= mc * dd
+                    zWb[:nwr] = z[bposW[wbuf[:nwr]]]
+                if not wt[i]:
+                    ws = np.array([i], dtype=np.int64)
+            wo = nbr[~inS[nbr] & free[nbr] & ~ot[nbr]]
+    # off-support rows: their Q entries, and their support neighbours join the support rows
+    fresh = _first_seen(wo[~ot[wo]])
+    nf = len(fresh)
+    if nf:
+        ot[fresh] = True
+        obuf[no:no + nf] = fresh
+        r, c, v = gather(Qp, Qi, Qx, fresh)
+        ne = len(r)
+        grb[nog:nog + ne] = no + r
+        gcb[nog:nog + ne] = c
+        gvb[nog:nog + ne] = v
+        nog += ne
+        no += nf
+        ws = np.concatenate([ws, c[inS[c]]])
+    new = _first_seen(ws[~wt[ws] & (bposW[ws] >= 0)])
+    nn = len(new)
+    if nn:
+        wt[new] = True
+        wbuf[nwr:nwr + nn] = new
+        bp = bposW[new]
+        ZWb[nwr:nwr + nn, :nj] = Zt[J[:nj][None, :], bp[:, None]]
+        zWb[nwr:nwr + nn] = z[bp]
+        nwr += nn
+    cnt[0], cnt[1], cnt[2], cnt[3] = nj, nwr, no, nog
+    return 0
 
 
 def positions(keys, items):

@@ -39,9 +39,10 @@ corrects from there (tests check that nothing is: the end point is
 certified as it stands, with nothing to change).
 
 Per event, the search is one kernel (``path_next``) after two small dense
-products, and the whole state update is another (``exact_update``, in
-:mod:`lqh.solvers._exact_apply`); the state lives in arrays with spare
-capacity, which the window bounds.
+products, and the whole state update is another (``exact_update``: the
+loops of :mod:`lqh.solvers._exact_apply` compiled, or numpy's whole-array
+version of them); the state lives in arrays with spare capacity, which the
+window bounds.
 """
 from __future__ import annotations
 
