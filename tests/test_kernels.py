@@ -32,6 +32,14 @@ def same(a, b):
         assert a == pytest.approx(b, rel=1e-13, abs=1e-13)
 
 
+def same_bits(a, b):
+    """Same shape, dtype and bytes (signed zeros included)."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape and a.dtype == b.dtype
+    ba, bb = np.frombuffer(a.tobytes(), np.uint8), np.frombuffer(b.tobytes(), np.uint8)
+    assert np.array_equal(ba, bb), np.unique(np.flatnonzero(ba != bb) // max(a.itemsize, 1))[:10]
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_set_kernels_match_numpy(seed):
     rng = np.random.default_rng(seed)
@@ -249,7 +257,7 @@ def test_compile_in_background_serves_numpy_until_the_compiled_kernels_are_ready
 
 @pytest.mark.parametrize("seed", range(6))
 def test_exact_path_kernels_match_numpy(seed):
-    """The exact path's event search."""
+    """The exact path's event search, bit for bit (and the scratch XW left zero)."""
     rng = np.random.default_rng(seed)
     m = 60
     inS = rng.random(m) < 0.6
@@ -271,17 +279,13 @@ def test_exact_path_kernels_match_numpy(seed):
     qc = rng.normal(size=(m, 2))
     wW = rng.random(m) + 0.5
     for t, lam0, dlam in ((0.0, 3.0, 0.0), (0.3, 2.0, 0.5), (0.1, 4.0, -0.3)):
-        out = [f(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, dlam, bposW, np.zeros((m, 2)), 6)
-               for f in (JIT.path_next, NP.path_next)]
-        same(tuple(out[0]), tuple(out[1]))
-
-
-def same_bits(a, b):
-    """Same shape, dtype and bytes (signed zeros included)."""
-    a, b = np.asarray(a), np.asarray(b)
-    assert a.shape == b.shape and a.dtype == b.dtype
-    ba, bb = np.frombuffer(a.tobytes(), np.uint8), np.frombuffer(b.tobytes(), np.uint8)
-    assert np.array_equal(ba, bb), np.unique(np.flatnonzero(ba != bb) // max(a.itemsize, 1))[:10]
+        XW = [np.zeros((m, 2)), np.zeros((m, 2))]
+        out = [f(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, dlam, bposW, xw, 6)
+               for f, xw in zip((JIT.path_next, NP.path_next), XW)]
+        assert len(out[0]) == len(out[1])
+        for a, b in zip(out[0], out[1]):
+            same_bits(a, b)
+        assert not XW[0].any() and not XW[1].any()
 
 
 @pytest.mark.parametrize("seed", range(4))

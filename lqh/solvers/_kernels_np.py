@@ -59,7 +59,7 @@ def exact_update(mode, i, sg, col, rj0, rjd, rows, lam0, dlam,
         if sg == 0.0 and bp >= 0 or sg != 0.0 and bp < 0:
             # a border column joins: bordering of H^-1
             k = nj
-            h = M[J[:k], col]
+            h = M[:, col].take(J[:k])
             u = _row_sums(H[:k, :k] * h)
             hu = float(_row_sums((h * u)[None, :])[0])
             delta = M[col, col] - hu
@@ -80,7 +80,7 @@ def exact_update(mode, i, sg, col, rj0, rjd, rows, lam0, dlam,
                 rJ[k, 1] = rjd
                 arow[k] = i
             colpos[col] = k
-            ZWb[:nwr, k] = Zt[col, bposW[wbuf[:nwr]]]
+            ZWb[:nwr, k] = Zt[col].take(bposW.take(wbuf[:nwr]))
             nj = k + 1
         else:
             # a border column leaves: the last takes its place, then H^-1 is downdated
@@ -94,8 +94,12 @@ def exact_update(mode, i, sg, col, rj0, rjd, rows, lam0, dlam,
                 rJ[q, 1] = rJ[k, 1]
                 arow[q] = arow[k]
                 colpos[last] = q
-                H[[q, k], :k + 1] = H[[k, q], :k + 1]
-                H[:k + 1, [q, k]] = H[:k + 1, [k, q]]
+                tmp = H[q, :k + 1].copy()
+                H[q, :k + 1] = H[k, :k + 1]
+                H[k, :k + 1] = tmp
+                tmp = H[:k + 1, q].copy()
+                H[:k + 1, q] = H[:k + 1, k]
+                H[:k + 1, k] = tmp
                 ZWb[:nwr, q] = ZWb[:nwr, k]
             piv = -1.0 / H[k, k]
             hk = H[:k, k].copy()
@@ -124,7 +128,7 @@ def exact_update(mode, i, sg, col, rj0, rjd, rows, lam0, dlam,
                     mc = M[:nk, col]
                     ktz[:, 0] -= mc * d0
                     ktz[:, 1] -= mc * dd
-                    zWb[:nwr] = z[bposW[wbuf[:nwr]]]
+                    zWb[:nwr] = z.take(bposW.take(wbuf[:nwr]), axis=0)
                 if not wt[i]:
                     ws = np.array([i], dtype=np.int64)
             wo = nbr[~inS[nbr] & free[nbr] & ~ot[nbr]]
@@ -147,9 +151,9 @@ def exact_update(mode, i, sg, col, rj0, rjd, rows, lam0, dlam,
     if nn:
         wt[new] = True
         wbuf[nwr:nwr + nn] = new
-        bp = bposW[new]
+        bp = bposW.take(new)
         ZWb[nwr:nwr + nn, :nj] = Zt[J[:nj][None, :], bp[:, None]]
-        zWb[nwr:nwr + nn] = z[bp]
+        zWb[nwr:nwr + nn] = z.take(bp, axis=0)
         nwr += nn
     cnt[0], cnt[1], cnt[2], cnt[3] = nj, nwr, no, nog
     return 0
@@ -366,33 +370,39 @@ def kt_times(Kr, Kc, Kv, Z, n1):
 
 
 def path_next(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, dlam, bposW, XW, npend):
+    # (take and compress rather than fancy or boolean indexing of 2-D arrays: the same
+    # elements, with far less overhead per call, and this runs once per event)
     isA = arow >= 0
-    rows = np.concatenate([wrows, arow[isA]])
-    X = np.vstack([XB, Y[isA]])
-    live = inS[rows]
-    XW[rows[live]] = X[live]
+    rows = np.concatenate([wrows, arow.compress(isA)])
+    X = np.concatenate([XB, Y.compress(isA, axis=0)])
+    X0, X1 = X[:, 0], X[:, 1]
+    live = inS.take(rows)
+    lrows = rows.compress(live)
+    XW[lrows, 0] = X0.compress(live)
+    XW[lrows, 1] = X1.compress(live)
     no = len(orows)
-    G = np.empty((no, 2))
-    G[:, 0] = np.bincount(gr, weights=gv * XW[gc, 0], minlength=no)
-    G[:, 1] = np.bincount(gr, weights=gv * XW[gc, 1], minlength=no)
-    G = 2.0 * (G + qc[orows])
-    XW[rows] = 0.0
+    qo = qc.take(orows, axis=0)
+    Ga = 2.0 * (np.bincount(gr, weights=gv * XW[:, 0].take(gc), minlength=no) + qo[:, 0])
+    Gb = 2.0 * (np.bincount(gr, weights=gv * XW[:, 1].take(gc), minlength=no) + qo[:, 1])
+    XW[rows, 0] = 0.0
+    XW[rows, 1] = 0.0
     with np.errstate(divide="ignore", invalid="ignore"):
-        tl = np.maximum(-X[:, 0] / X[:, 1], t)
-        tl = np.where(live & (X[:, 1] != 0.0) & (np.sign(X[:, 1]) == -sW[rows]), tl, np.inf)
-        lw0, dlw = lam0 * wW[orows], dlam * wW[orows]
-        up = (lw0 - G[:, 0]) / (G[:, 1] - dlw)
-        dn = (-lw0 - G[:, 0]) / (G[:, 1] + dlw)
-    off = ~inS[orows]
-    up = np.where(off & (G[:, 1] > dlw), np.maximum(up, t), np.inf)
-    dn = np.where(off & (G[:, 1] < -dlw), np.maximum(dn, t), np.inf)
+        tl = np.maximum(-X0 / X1, t)
+        tl = np.where(live & (X1 != 0.0) & (np.sign(X1) == -sW.take(rows)), tl, np.inf)
+        wo = wW.take(orows)
+        lw0, dlw = lam0 * wo, dlam * wo
+        up = (lw0 - Ga) / (Gb - dlw)
+        dn = (-lw0 - Ga) / (Gb + dlw)
+    off = ~inS.take(orows)
+    up = np.where(off & (Gb > dlw), np.maximum(up, t), np.inf)
+    dn = np.where(off & (Gb < -dlw), np.maximum(dn, t), np.inf)
     te = np.minimum(up, dn)
     times = np.concatenate([tl, te])
     cand = np.concatenate([rows, orows])
-    need = np.concatenate([np.arange(len(rows)) < len(wrows), bposW[orows] < 0])
+    need = np.concatenate([np.arange(len(rows)) < len(wrows), bposW.take(orows) < 0])
     soon = np.flatnonzero(need & (times <= 1.0))
-    soon = soon[np.argsort(times[soon], kind="stable")][:npend]
-    pend_rows, pend_add = cand[soon], soon >= len(rows)
+    soon = soon.take(np.argsort(times.take(soon), kind="stable"))[:npend]
+    pend_rows, pend_add = cand.take(soon), soon >= len(rows)
     if not len(times):
         return np.inf, -1, 0.0, pend_rows, pend_add
     i = int(np.argmin(times))
