@@ -10,8 +10,8 @@ the same bits (tests/test_kernels.py).
   is a Python loop that numba turns into machine code; numpy runs the same
   update as a few dozen whole-array operations per event, whose call
   overheads add up, so warm drags whose events are followed one at a time
-  are still several times faster compiled (the horse's leg, README
-  "Kernels"); other steps gain little. Its price is compiling, once
+  are still markedly faster compiled (the horse's leg, README "Kernels");
+  other steps gain little. Its price is compiling, once
   per machine, and loading numba and the cached kernels in every process.
   :func:`compile_in_background` pays both off the critical path: the
   process serves with numpy until the compiled kernels are ready, then
