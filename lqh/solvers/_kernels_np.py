@@ -14,7 +14,6 @@ import numpy as np
 import scipy.sparse as sp
 
 
-
 def _row_sums(P):
     """Each row of ``P`` summed left to right from 0.0, the order of the loop
     ``acc = 0.0; for b: acc += P[a, b]`` (a BLAS product or ``np.sum`` would pair the terms
