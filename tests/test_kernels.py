@@ -32,6 +32,14 @@ def same(a, b):
         assert a == pytest.approx(b, rel=1e-13, abs=1e-13)
 
 
+def same_bits(a, b):
+    """Same shape, dtype and bytes (signed zeros included)."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape and a.dtype == b.dtype
+    ba, bb = np.frombuffer(a.tobytes(), np.uint8), np.frombuffer(b.tobytes(), np.uint8)
+    assert np.array_equal(ba, bb), np.unique(np.flatnonzero(ba != bb) // max(a.itemsize, 1))[:10]
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_set_kernels_match_numpy(seed):
     rng = np.random.default_rng(seed)
@@ -249,7 +257,7 @@ def test_compile_in_background_serves_numpy_until_the_compiled_kernels_are_ready
 
 @pytest.mark.parametrize("seed", range(6))
 def test_exact_path_kernels_match_numpy(seed):
-    """The exact path's event search."""
+    """The exact path's event search, bit for bit (and the scratch XW left zero)."""
     rng = np.random.default_rng(seed)
     m = 60
     inS = rng.random(m) < 0.6
@@ -271,17 +279,23 @@ def test_exact_path_kernels_match_numpy(seed):
     qc = rng.normal(size=(m, 2))
     wW = rng.random(m) + 0.5
     for t, lam0, dlam in ((0.0, 3.0, 0.0), (0.3, 2.0, 0.5), (0.1, 4.0, -0.3)):
-        out = [f(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, dlam, bposW, np.zeros((m, 2)), 6)
-               for f in (JIT.path_next, NP.path_next)]
-        same(tuple(out[0]), tuple(out[1]))
+        XW = [np.zeros((m, 2)), np.zeros((m, 2))]
+        out = [f(t, XB, Y, arow, wrows, inS, sW, gr, gc, gv, orows, qc, wW, lam0, dlam, bposW, xw, 6)
+               for f, xw in zip((JIT.path_next, NP.path_next), XW)]
+        assert len(out[0]) == len(out[1])
+        for a, b in zip(out[0], out[1]):
+            same_bits(a, b)
+        assert not XW[0].any() and not XW[1].any()
 
 
 @pytest.mark.parametrize("seed", range(4))
 def test_exact_update_compiled_matches_uncompiled(seed):
-    """The exact path's state update (one source, _exact_apply.py) gives the same state compiled
-    and uncompiled, through watch calls and the four kinds of event."""
+    """The exact path's state update gives the same bits compiled (the loops of _exact_apply.py),
+    in numpy (the whole-array version of _kernels_np) and as the loops run uncompiled, through
+    watch calls and the four kinds of event."""
     import copy
     import scipy.sparse as sp
+    from lqh.solvers import _exact_apply
     rng = np.random.default_rng(seed)
     m, nb, ncol = 30, 20, 12
     A = sp.random(m, m, density=0.15, random_state=seed, format="csr")
@@ -310,7 +324,9 @@ def test_exact_update_compiled_matches_uncompiled(seed):
                  ktz=rng.normal(size=(ncol, 2)), sB=rng.choice([-1.0, 0.0, 1.0], nb), wB=rng.random(nb) + 0.5,
                  cnt=np.array([2, 0, 0, 0], dtype=np.int64))
     order = list(state)
-    runs = [copy.deepcopy(state), copy.deepcopy(state)]
+    impls = (JIT.exact_update, NP.exact_update, _exact_apply.exact_update)
+    assert NP.exact_update is not _exact_apply.exact_update
+    runs = [copy.deepcopy(state) for _ in impls]
     off = np.flatnonzero(~inS)
     sup_b = np.flatnonzero(inS & (bposW >= 0))
     off_a = off[bposW[off] < 0]
@@ -324,10 +340,11 @@ def test_exact_update_compiled_matches_uncompiled(seed):
     calls.append((0, int(sup_b[-1]), -1.0, 2, 0.0, 0.0, e))         # the row of B comes back
     for call in calls:
         outs = [f(*call, 1.5, 0.2, A.indptr, A.indices, A.data, np.ones(m, dtype=bool),
-                  *[st[k] for k in order]) for f, st in ((JIT.exact_update, runs[0]), (NP.exact_update, runs[1]))]
-        assert outs[0] == outs[1] == 0
+                  *[st[k] for k in order]) for f, st in zip(impls, runs)]
+        assert outs[0] == outs[1] == outs[2] == 0
         for k in order:
-            same(runs[0][k], runs[1][k])
+            same_bits(runs[0][k], runs[2][k])
+            same_bits(runs[1][k], runs[2][k])
     assert runs[0]["cnt"][1] > 0 and runs[0]["cnt"][2] > 0            # rows were watched
     # and the Schur inverse is still the inverse of M on the border
     k = runs[0]["cnt"][0]
