@@ -210,8 +210,10 @@ def test_warm_path_following_matches_reference():
     continuation steps; every result must be the certified optimum (Clarabel, whole-mesh KKT)."""
     V, F = lqh.icosphere(4)
     field = lqh.LocalizedField(V, F, solver="local")
-    # moves this large start cold by default (faster); follow the path anyway, to test it
+    # moves this large start cold, or from the last optimum without the path, by default (faster);
+    # follow the path anyway, to test it
     field.backend("local").warm_limit = 1.0
+    field.backend("local").path_share = float("inf")
     C, fixed = [0, 40], [7]
     steps = []
     for p, lam in [(1.0, 6e4), (1.25, 6e4), (1.25, 8.4e4), (0.8, 8.4e4), (0.8, 5e4), (-0.6, 5e4)]:
@@ -228,14 +230,20 @@ def test_warm_path_following_matches_reference():
 
 
 def test_small_moves_follow_the_path_and_large_ones_start_cold():
+    """A move whose first prediction crosses few events follows the path; one crossing many
+    (over path_share of the support) runs the full method from the last optimum; a jump beyond
+    warm_limit starts cold. Every result is the certified optimum."""
     V, F = lqh.icosphere(4)
     field = lqh.LocalizedField(V, F, solver="local")
     backend = field.backend("local")
     field.solve([0], [1.0], 6e4)
-    for p, lam, warm in [(1.05, 6e4, True), (1.05, 6.6e4, True), (1.05, 1e5, False), (1.6, 1e5, False)]:
+    # (a support of ~380 vertices: p +1% crosses 5 events, lam +10% about 60)
+    for p, lam, route in [(1.01, 6e4, "path"), (1.01, 6.6e4, "optimum"), (1.01, 1e5, "cold"),
+                          (1.6, 1e5, "cold")]:
         res = field.solve([0], [p], lam)
         assert res.status == "solved"
-        assert (backend.path_steps > 0) == warm, (p, lam, backend.path_steps)
+        got = "path" if backend.path_steps > 0 else "optimum" if backend.from_optimum else "cold"
+        assert got == route, (p, lam, got)
         assert_matches_reference(field.problem([0], [p], lam), res.u)
 
 

@@ -261,6 +261,7 @@ class LocalBackend:
         self.path_steps = 0           # continuation steps of the last warm solve (0 when cold)
         self._cold_cost = None        # work of the last cold solve at this constraint set (see _cost)
         self.restarted_cold = False   # the last warm solve spent a cold solve's work and restarted cold
+        self.from_optimum = False     # the last warm solve ran the full method from the last optimum at once
         self._Q = None
         self._key = None
         self._warm = None
@@ -358,6 +359,7 @@ class LocalBackend:
         warm = self._warm
         self._warm = None
         self.path_steps = 0
+        self.from_optimum = False
         self.exact_events, self.exact_done, self.exact_final_iterations = 0, False, None
         if warm is not None and lam == warm[4] and prob.tol >= warm[5] and np.array_equal(p, warm[3]):
             # the last solve's problem again (a coordinate a paper-mode drag did not change, say):
@@ -579,6 +581,9 @@ class LocalBackend:
                 pred = self._predict(prob, S, s, x, p0 + t * dp, lam0 + t * dlam, p1, lam1, nzC)
                 it += 1
                 nfact += pred[3]
+                if t == 0.0 and len(pred[0]) > self.settings.path_share * max(len(S), 1):
+                    self.from_optimum = True     # many events on the way: the full method from the optimum
+                    break
             times, verts, signs, _ = pred
             K = max(1, int(self._batch))
             if len(times) <= K:

@@ -98,6 +98,12 @@ class LocalSettings:
         a large support changes its sign bands at every step, so its path costs more than
         a cold solve, while a drag step's path from a support of a few thousand vertices
         costs a fraction of one (README, "Large regions").
+    path_share : float, 0.05
+        A warm solve whose first prediction has more events on the way than this share
+        of the support does not follow the path: PDAS from the last optimum (the full
+        method) settles them in fewer iterations. At 1k supports of the horse and a
+        face scan, a change crossing 4% of the support's vertices was cheaper along the
+        path, one crossing 6-23% cheaper by PDAS from the last optimum (README, "Warm solves").
     warm_iter : int, 5
         PDAS iterations of one continuation step's corrector.
     path_iter : int, 150
@@ -161,6 +167,7 @@ class LocalSettings:
     iteration_cost: float = 0.05
     warm_limit: float = 0.15
     warm_max_support: int = 4000
+    path_share: float = 0.05
     warm_iter: int = 5
     path_iter: int = 150
     batch_start: int = 32
