@@ -229,7 +229,7 @@ def test_the_active_set_method_after_a_failed_large_region_solve_gets_as_much_wo
     if work == 1:
         assert res.status == "solved_fallback"                      # the small mesh's OSQP fallback
         out = field.backend("local").solve(field.problem([0], [1.0], lam))
-        assert out.status == "inaccurate" and "with as much work again" in out.message
+        assert out.status == "failed" and "with as much work again" in out.message   # no field to offer
         assert out.factorizations <= 3                              # 1 + 1 again, plus the step that exceeds it
     else:
         assert res.status == "solved" and res.objective == pytest.approx(ref.objective, rel=1e-12)

@@ -451,7 +451,9 @@ class LocalBackend:
                 u[r.S] = r.x
                 return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact, kkt=r.kkt,
                                objective=r.energy, support=_merge(r.S, nzC), floor=r.floor, beyond_floor=r.beyond)
-            return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact)
+            # no support converged: there is no field, only the constraints' values ("failed", as
+            # lqh.core.fields documents it), which a caller must not take for a deformation
+            return Outcome(u, r.it, "failed", r.msg, factorizations=r.nfact)
         u[r.S] = r.x
         self._warm = (r.S, r.s, r.x, p.copy(), lam, prob.tol, r.kkt, r.energy, r.floor, r.beyond)
         return Outcome(u, r.it, r.status, r.msg, factorizations=r.nfact, kkt=r.kkt,
