@@ -420,7 +420,9 @@ def test_a_utf8_bom_does_not_shift_obj_vertices(tmp_path, capsys):
     outs = []
     for src in (plain, bom):
         out = tmp_path / f"out_{src.stem}.obj"
-        code, _, err = run(capsys, "deform", src, "--handle", 5, "--offset", 0, 0, 0.1, "-o", out)
+        # a lam, not radius control: this small mesh cannot reach the default radius, which the CLI
+        # notes on stderr, and stderr must stay empty here (no warning about the file)
+        code, _, err = run(capsys, "deform", src, "--handle", 5, "--offset", 0, 0, 0.1, "--lam", 50, "-o", out)
         assert code == 0 and err == "", err
         outs.append(lqh.read_mesh(out))
     assert np.array_equal(outs[0].V, outs[1].V) and np.array_equal(outs[0].F, outs[1].F)

@@ -508,3 +508,20 @@ def test_default_file_paths_follow_the_mesh(tmp_path, monkeypatch):
     assert default_paths(demo_mesh_path("blob.obj"))["export"] == str(tmp_path / "home" / "lqh" / "blob-deformed.obj")
     monkeypatch.setenv("LQH_OUTPUT_DIR", str(tmp_path / "out"))
     assert default_paths(tmp_path / "meshes" / "bunny.obj")["screenshot"] == str(tmp_path / "out" / "bunny.png")
+
+
+def test_the_panel_says_why_radius_control_missed_the_radius():
+    """A certified field whose radius is not the one asked for (radius control stepped back, or the
+    mesh ends): the panel's hint is the result's message; on target, no hint."""
+    from types import SimpleNamespace
+    from lqh.app.panel import Panel
+    params = SimpleNamespace(energy="biharmonic", brush=0.0, mode="grouped")
+    app = SimpleNamespace(session=SimpleNamespace(params=params, edit=SimpleNamespace(handles=[1, 2], fixed=[])))
+    panel = Panel(app)
+    why = "radius 0.326: radius control stepped back to a smaller region, the first it could certify"
+    app.stats = {"radius": 0.326, "target_radius": 0.5, "message": why}
+    assert panel.hint() == why
+    app.stats = {"radius": 0.49, "target_radius": 0.5, "message": "anything"}
+    assert panel.hint() == ""
+    app.stats = None
+    assert panel.hint() == ""

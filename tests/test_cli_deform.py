@@ -116,3 +116,18 @@ def test_missing_output_folder_and_existing_file_untouched(tmp_path, capsys, sph
     assert code == 2 and keep.read_text() == "precious"
     code, _, err = run(capsys, "deform", path, "--handle", 0, "--offset", 0, 0, 1, "-o", tmp_path / "o.xyz")
     assert code == 2 and "unsupported extension" in err
+
+
+def test_a_radius_not_reached_is_noted_on_stderr_and_in_the_json(tmp_path, capsys, sphere_file):
+    """A certified field at another radius than asked (beyond the sphere's farthest vertex): written,
+    exit 0, and a note on stderr says why; with --json the message is in the JSON instead."""
+    path, V, F = sphere_file
+    out = tmp_path / "out.obj"
+    code, stdout, err = run(capsys, "deform", path, "--handle", 0, "--offset", 0, 0, 0.1, "--radius", 0.95, "-o", out)
+    assert code == 0 and out.exists()
+    assert err.startswith("lqh: note: radius ") and "the closest this mesh allows to 0.95" in err
+    code, stdout, err = run(capsys, "deform", path, "--handle", 0, "--offset", 0, 0, 0.1, "--radius", 0.95,
+                            "-o", out, "--json")
+    assert code == 0 and err == "" and "the closest this mesh allows" in json.loads(stdout)["message"]
+    code, stdout, err = run(capsys, "deform", path, "--handle", 0, "--offset", 0, 0, 0.1, "--radius", 0.3, "-o", out)
+    assert code == 0 and err == ""                     # on target: nothing to note

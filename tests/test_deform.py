@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 import lqh
+from lqh.deform import deformer
 from lqh.deform.deformer import Deformer, rotation_matrix
 from lqh.errors import InputError
 from lqh.core.fields import free_vertices
@@ -478,8 +479,9 @@ def test_radius_guess_picks_the_trials_and_radius_tol_ends_the_search():
 
 
 def test_radius_control_stopped_by_its_first_step_does_not_blame_the_mesh(monkeypatch):
-    """A first step whose solve is not certified ends the search there, and the message says so
-    (the 194k-vertex refined horse at radius 0.5 said "the closest this mesh allows")."""
+    """A first step whose solve is not certified, and steps back to smaller regions that are not either,
+    end the search, and the message says so (the 194k-vertex refined horse at radius 0.5 said "the
+    closest this mesh allows")."""
     from lqh.core.fields import LocalizedField
     V, F = lqh.icosphere(4)
     real = LocalizedField.solve
@@ -491,5 +493,36 @@ def test_radius_control_stopped_by_its_first_step_does_not_blame_the_mesh(monkey
 
     monkeypatch.setattr(LocalizedField, "solve", fails)
     r = Deformer(V, F, mode="grouped").set_handles([[0]]).deform(offsets=[[0.0, 0.0, 0.05]], radius=0.6)
-    assert r.status == "inaccurate" and r.solves == 1
+    assert r.status == "inaccurate" and r.solves == 1 + deformer.STEP_BACKS
     assert "radius control stopped at its first step" in r.message and "closest this mesh allows" not in r.message
+    assert f"nor were {deformer.STEP_BACKS} steps back" in r.message
+    # the answer is the first step's (uncertified) field, not a later step back
+    assert r.radius_trials[0][0] * deformer.STEP_BACK ** deformer.STEP_BACKS == pytest.approx(r.radius_trials[-1][0])
+
+
+def test_radius_control_steps_back_to_the_largest_region_it_can_certify(monkeypatch):
+    """A first step whose solve is not certified (a region too large for the mesh's precision, as half
+    of the 194k-vertex refined horse): the search steps back to lam * STEP_BACK, whose certified field is
+    the answer, at a smaller radius, and the message says why; the field is a plain solve's at its lam."""
+    from lqh.core.fields import LocalizedField
+    V, F = lqh.icosphere(4)
+    real = LocalizedField.solve
+    calls = []
+
+    def first_fails(self, *args, **kwargs):
+        res = real(self, *args, **kwargs)
+        calls.append(res.status)
+        if len(calls) == 1:
+            res.status, res.message = "failed", "planted failure"
+        return res
+
+    monkeypatch.setattr(LocalizedField, "solve", first_fails)
+    off = [[0.0, 0.0, 0.05]]
+    r = Deformer(V, F, mode="grouped").set_handles([[0]]).deform(offsets=off, radius=0.6)
+    assert r.status == "solved" and r.solves == 2 and len(calls) == 2
+    assert r.radius_trials[1][0] == pytest.approx(deformer.STEP_BACK * r.radius_trials[0][0])
+    assert r.extent < r.radius_trials[0][1]                 # a smaller region than the first step's
+    assert "stepped back to a smaller region" in r.message and "failed (planted failure)" in r.message
+    monkeypatch.setattr(LocalizedField, "solve", real)
+    plain = Deformer(V, F, mode="grouped").set_handles([[0]]).deform(offsets=off, lam=r.lam)
+    np.testing.assert_allclose(plain.U, r.U, rtol=1e-12, atol=1e-15)

@@ -65,6 +65,10 @@ class Panel:
                     "(e.g. 0.03) and select the handle again for a smooth bump.")
         if p.mode == "global" and not s.edit.fixed:
             return "global mode needs fixed vertices (Alt+click)."
+        st = self.app.stats or {}
+        target, radius = st.get("target_radius"), st.get("radius")
+        if target and radius is not None and st.get("message") and abs(radius - target) > 0.05 * target:
+            return st["message"]             # radius control did not reach the radius asked for: why
         return ""
 
     # -- the lambda slider's range ----------------------------------------

@@ -134,5 +134,8 @@ def cmd_deform(args):
         what = "nothing written" if failed else f"written to {args.output} anyway"
         print(f"lqh: warning: the field is not certified ({res.status}; {what}): {res.message}", file=sys.stderr)
         return 1
+    if res.target_radius is not None and res.message and not args.json:
+        # a certified field whose radius is not the one asked for: say why (the JSON has the message)
+        print(f"lqh: note: {res.message}", file=sys.stderr)
     return 0
 

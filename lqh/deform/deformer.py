@@ -67,6 +67,12 @@ __all__ = ["Deformer", "DeformResult", "MODES", "rotation_matrix"]
 
 MODES = ("grouped", "paper", "field", "global")
 RADIUS_TOL = 0.02      # radius control stops when the extent is this close to the radius (relative)
+# Radius control whose first step is not certified steps back to a smaller region: lam times
+# STEP_BACK (radius x0.71 for the biharmonic law r ~ lam^(-1/4)), at most STEP_BACKS times.
+# The first certified step back is the answer: a region too large to certify on this mesh
+# (half of a 194k-vertex refined horse) gives the largest region found that is, and says so.
+STEP_BACK = 4.0
+STEP_BACKS = 2
 _STATUS_ORDER = ("solved", "solved_fallback", "inaccurate", "failed")
 
 
@@ -688,14 +694,17 @@ class Deformer:
         """Power-law steps on ``s`` inside a bracket until the extent is within ``radius_tol`` of R.
 
         Returns ``((error, s, U, parts), solves)`` for the closest certified step (or the
-        first step, when none is). A step whose solve is not certified ends the search;
-        ``self._search_note`` then says so (empty otherwise). ``trials`` (a list) gets
+        first step, when none is). A step whose solve is not certified ends the search once a
+        certified step exists; before that, the search steps back to larger ``s`` (a smaller
+        region, ``STEP_BACK``) up to ``STEP_BACKS`` times and ends at the first certified step.
+        ``self._search_note`` says why it stopped so (empty otherwise). ``trials`` (a list) gets
         ``(s / per, extent)`` of every step, and ``radius_guess`` sees them.
         """
         self._search_note = ""
         lo = hi = None                 # lo: extent too big (lam too small); hi: extent too small
-        best, total = None, 0
+        best, best_ok, total = None, False, 0
         reach = None                   # the extent of every vertex that can move
+        backs, first_failure = 0, None
         for _ in range(40):
             U, parts, solves = solve(s)
             total += solves
@@ -704,16 +713,28 @@ class Deformer:
                 trials.append((s / per, e))
             err = abs(e - R) / R
             ok = all(_ok(p.status) for p in parts)
-            if best is None or (ok and err < best[0]):
-                best = (err, s, U, parts)
-            if not ok and best[1] != s:
+            if best is None or (ok and (not best_ok or err < best[0])):
+                best, best_ok = (err, s, U, parts), ok
+            if not ok:
                 why = "; ".join(p.message for p in parts if p.message)
                 status = max((p.status for p in parts), key=_STATUS_ORDER.index)
-                self._search_note = f"radius control stopped where the next step's solve was {status}" + (
-                    f" ({why})" if why else "")
-            elif not ok:                       # the first step: its own message says why
-                self._search_note = "radius control stopped at its first step, whose solve was not certified"
-            if err <= self._radius_tol or not ok:
+                failure = f"{status}" + (f" ({why})" if why else "")
+                if best_ok:
+                    self._search_note = f"radius control stopped where the next step's solve was {failure}"
+                    break
+                first_failure = first_failure or failure
+                if backs < STEP_BACKS:
+                    backs += 1
+                    s *= STEP_BACK
+                    continue
+                self._search_note = "radius control stopped at its first step, whose solve was not certified" + (
+                    f", nor were {backs} steps back to smaller regions" if backs else "")
+                break
+            if backs:
+                self._search_note = (f"radius control stepped back to a smaller region, the first it could "
+                                     f"certify: the solve at the radius asked for was {first_failure}")
+                break
+            if err <= self._radius_tol:
                 break
             if e > R:
                 lo = s if lo is None else max(lo, s)
