@@ -325,11 +325,10 @@ class App:
         for _ in range(n):
             self.ps.frame_tick()
 
-    def wait_solve(self, timeout=300.0):
-        t0 = time.perf_counter()
+    def wait_solve(self):
+        """Tick until the requested solves have been applied. No time limit: every solve ends by its
+        iteration budgets, so a script's outcome does not depend on how loaded the machine is."""
         while self.solving or self.loading is not None:
-            if time.perf_counter() - t0 > timeout:
-                raise InputError(f"a solve did not finish within {timeout:.0f} s")
             time.sleep(0.002)
             self.tick()
         self.tick()
