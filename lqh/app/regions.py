@@ -24,21 +24,27 @@ def boundary_indices(F, moved, min_share=0.02):
 
 def region_parts(F, moved, min_share=0.02):
     """(:func:`boundary_indices`, the still vertices inside the region: the islands it does not draw)."""
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-    n = len(moved)
     still = ~moved
     if not moved.any() or not still.any():
         return None, np.zeros(0, dtype=np.int64)
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    es = e[still[e[:, 0]] & still[e[:, 1]]]
-    A = sp.coo_matrix((np.ones(len(es)), (es[:, 0], es[:, 1])), shape=(n, n))
-    _, lab = connected_components(A, directed=False)
-    sizes = np.bincount(lab[still], minlength=lab.max() + 1)
-    big = (sizes >= min_share * still.sum()) | (sizes == sizes.max())
-    outside = still & big[lab]
+    outside = _large_parts(e, still, min_share)
     islands = np.flatnonzero(still & ~outside)
     return rim_edges(F, moved, outside), islands
+
+
+def _large_parts(e, mask, min_share):
+    """The vertices of ``mask`` in its connected parts (along the edges ``e`` with both ends in the
+    mask) that hold at least ``min_share`` of the mask's vertices, or in the largest part."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+    n = len(mask)
+    es = e[mask[e[:, 0]] & mask[e[:, 1]]]
+    A = sp.coo_matrix((np.ones(len(es)), (es[:, 0], es[:, 1])), shape=(n, n))
+    _, lab = connected_components(A, directed=False)
+    sizes = np.bincount(lab[mask], minlength=lab.max() + 1)
+    big = (sizes >= min_share * mask.sum()) | (sizes == sizes.max())
+    return mask & big[lab]
 
 
 def rim_edges(F, moved, outside):
@@ -67,8 +73,6 @@ def support_inside(F, moved, min_share=0.02):
     outside reaches up to the moved rim, and no patch of exact zeros that is
     enclosed, or one vertex wide, is drawn as "not moved".
     """
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
     moved = np.asarray(moved, dtype=bool)
     n = len(moved)
     if not moved.any():
@@ -80,12 +84,7 @@ def support_inside(F, moved, min_share=0.02):
     far = ~star
     if not far.any():
         return np.ones(n, dtype=bool)
-    ef = e[far[e[:, 0]] & far[e[:, 1]]]
-    A = sp.coo_matrix((np.ones(len(ef)), (ef[:, 0], ef[:, 1])), shape=(n, n))
-    _, lab = connected_components(A, directed=False)
-    sizes = np.bincount(lab[far], minlength=lab.max() + 1)
-    big = (sizes >= min_share * far.sum()) | (sizes == sizes.max())
-    outside = far & big[lab]
+    outside = _large_parts(e, far, min_share)
     grow = ~moved & ~outside
     outside[e[outside[e[:, 0]] & grow[e[:, 1]], 1]] = True
     return ~outside
