@@ -571,3 +571,26 @@ print(json.dumps({{"first": first is not None, "in_merge": in_merge is None, "ba
     assert out["first"] and out["in_merge"] and out["back"] and out["new"], out
     np.testing.assert_allclose(out["offset"], [0.0, 0.2, 0.0], atol=1e-6)      # (the gizmo keeps float32)
     assert not out["warning"]
+
+
+def test_a_mesh_whose_faces_point_inwards_shows_its_colours(tmp_path, sphere):
+    """horse.ply's faces point inwards: every face the camera sees is a back face, and with back faces
+    in one custom colour the displacement colours were invisible. The same drag on the sphere with
+    its faces reversed renders like the sphere itself, colours included."""
+    path, V, F = sphere
+    flipped = tmp_path / "inward.obj"
+    lqh.write_mesh(flipped, V, F[:, ::-1])
+    v = front_vertex(V)
+    shots = []
+    for k, mesh in enumerate((path, flipped)):
+        shot = tmp_path / f"drag{k}.png"
+        code, ev, err = run_app(tmp_path, [CAM, {"set": {"brush": 0.04, "radius": 0.35}},
+                                           {"ctrl_click": {"vertex": v}}, {"wait": "solve"},
+                                           {"drag": {"vertex": v, "by": [120, -80], "steps": 5}}, {"wait": "solve"},
+                                           {"screenshot": str(shot)}], mesh=mesh)
+        assert code == 0, err
+        shots.append(read_png(shot).astype(int))
+    out, inward = shots
+    colourful = lambda img: (img.max(axis=2) - img.min(axis=2) > 80).mean()   # jet, not the grey mesh
+    assert colourful(out) > 0.01 and colourful(inward) > 0.5 * colourful(out)
+    assert np.abs(out - inward).mean() < 8.0

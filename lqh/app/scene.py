@@ -65,7 +65,7 @@ class Scene:
         m = ps.register_surface_mesh(self.MESH, self.V, self.mesh.F, smooth_shade=True, color=(0.78, 0.8, 0.86),
                                      edge_width=0.0)
         m.set_selection_mode("vertices_only")
-        m.set_back_face_policy("custom")
+        m.set_back_face_policy("identical")   # colours on both sides: a mesh whose faces point inwards (horse.ply) shows them too
         self.ps_mesh = m
         self.update_quantities()
 
