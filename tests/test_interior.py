@@ -8,7 +8,7 @@ active-set method the local solver falls back to).
 import numpy as np
 import pytest
 
-from lqh.core.energy import kkt_residual, objective
+from lqh.core.energy import kkt_certificate, kkt_residual, objective
 from lqh.core.fields import LocalizedField
 from lqh.core.shapes import grid, icosphere
 from lqh.solvers import interior
@@ -313,3 +313,69 @@ def test_a_re_solve_of_a_large_region_grows_its_window_from_the_last_support(for
     # a region shrinking below previous_min_growth of its area: the guess's window again
     field.solve([0], [1.05], 4 * lam)
     assert seen[-1] is None
+
+
+@pytest.mark.parametrize("disc", ["consistent", "paper"])
+def test_the_interior_points_signs_hold_when_the_values_dwarf_lam_w(disc):
+    """At lam 1e-9, with handles +1 and -1 at opposite poles, the support is the whole sphere and
+    the values dwarf lam w by ~1e13 in the method's scaled variables. The interior point's sign test compares each value with its
+    multiplier in units that balance the two, so its signs are those of the certified optimum (the
+    active-set method's) wherever that is not faint. Compared raw, as before, every vertex came out
+    zero."""
+    V, F = icosphere(4)
+    field = LocalizedField(V, F, "biharmonic", disc)
+    lam, handles, values = 1e-9, [0, int(np.argmin(V @ V[0]))], [1.0, -1.0]
+    ref = field.solve(handles, values, lam)
+    prob = field.problem(handles, values, lam)
+    assert ref.status == "solved"
+    assert kkt_certificate(prob.Q, prob.w, lam, ref.u, prob.free).certifies(prob.tol)
+    free = prob.free
+    Qff = prob.Q[free][:, free].tocsr()
+    uC = np.zeros(prob.n)
+    uC[prob.C] = prob.p
+    run = interior.interior_point(Qff, 2.0 * (prob.Q @ uC)[free], lam * prob.w[free], 60)
+    u = ref.u[free]
+    clear = np.abs(u) > 1e-3 * np.abs(u).max()
+    assert clear.sum() > 0.9 * len(free) and (u[clear] > 0).any() and (u[clear] < 0).any()
+    np.testing.assert_array_equal(run.signs[clear], np.sign(u[clear]))
+
+
+def test_the_polish_breaks_a_cycle_of_a_few_changes(monkeypatch):
+    """A four-unknown problem on which undamped PDAS from the empty support cycles (found by a random
+    search): the polish halves its changes, down to one, once a state repeats, and certifies the
+    optimum, checked against every sign pattern's minimiser."""
+    Q4 = np.array([[7.494818840293332, 3.7855478165304994, 2.5067514155234414, -2.438859049152241],
+                   [3.7855478165304994, 4.642378935915506, 0.3678990904672795, -4.165587946685438],
+                   [2.5067514155234414, 0.3678990904672795, 2.6325905054047167, 1.49952221449679],
+                   [-2.438859049152241, -4.165587946685438, 1.49952221449679, 5.327597252191557]])
+    q = np.array([2.123308272319595, -8.166371549175278, 0.4150681188965364, 6.4931609390425225])
+    lw = np.array([0.7093337571039768, 0.5018684888788331, 0.6828462093606521, 0.9497349825755516])
+    # vertex 4 is the handle, p = 1: its column carries q (the linear term is 2 Q_fC p)
+    Q = np.zeros((5, 5))
+    Q[:4, :4] = Q4
+    Q[:4, 4] = Q[4, :4] = q / 2
+    Q[4, 4] = 100.0
+    import scipy.sparse as sp
+    from lqh.solvers.base import Problem
+    w = np.append(lw, 1.0)
+    prob = Problem(Q=sp.csr_matrix(Q), w=w, lam=1.0, C=np.array([4]), p=np.array([1.0]),
+                   free=np.arange(4), tol=1e-9, key=(4,))
+    best = None
+    for signs in np.array(np.meshgrid(*[[-1, 0, 1]] * 4)).T.reshape(-1, 4):
+        S = np.flatnonzero(signs)
+        u = np.zeros(5)
+        u[4] = 1.0
+        u[S] = np.linalg.solve(Q4[np.ix_(S, S)], -0.5 * (q[S] + lw[S] * signs[S])) if len(S) else []
+        if np.all(np.sign(u[S]) == signs[S]):
+            f = objective(prob.Q, w, 1.0, u)
+            best = (f, u) if best is None or f < best[0] else best
+    pm = np.full(5, -1, dtype=np.int64)
+    is_free = np.array([True] * 4 + [False])
+    res = interior.polish(prob, np.zeros(0, dtype=np.int64), np.zeros(0), is_free, pm, np.array([4]),
+                          interior.SETTINGS, interior.LargeResult(np.zeros(0, dtype=np.int64), np.zeros(0)))
+    assert res.status == "solved"
+    u = np.zeros(5)
+    u[4] = 1.0
+    u[res.S] = res.x
+    assert kkt_residual(prob.Q, w, 1.0, u, prob.free) <= 1e-9
+    np.testing.assert_allclose(u, best[1], rtol=0, atol=1e-12)

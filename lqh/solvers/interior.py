@@ -337,7 +337,7 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None, start=None
         r1 = gq + ls - za                   # dual residuals of the a and b blocks
         r2 = -gq + ls - zb
         mu = (a @ za + b @ zb) / N
-        pattern = (a > za).astype(np.int8) - (b > zb).astype(np.int8)
+        pattern = _signs(a, b, za, zb)
         if checkpoint is None and checkpoint_mu is not None and mu <= checkpoint_mu * scale:
             checkpoint = Iterate(a * d, b * d, za / d, zb / d)
         stable = stable + 1 if last is not None and np.array_equal(pattern, last) else 0
@@ -374,6 +374,35 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None, start=None
         if trace is not None:
             trace.append((mu / scale, al, int(np.count_nonzero(pattern))))
     return IPMRun(pattern.astype(np.float64), it, nfact, checkpoint)
+
+
+#: How far apart the two ratios of a vertex whose bounds are both off must be for its sign to be
+#: taken (:func:`_signs`); below it the vertex is zero.
+SIGN_RATIO = 1e4
+
+
+def _signs(a, b, za, zb):
+    """The sign pattern of an iterate: +1 where ``a`` is off its bound (``a > za``) and ``b`` on it,
+    -1 the other way round, 0 where both are on their bounds.
+
+    Where both tests pass, ``a > za`` and ``b > zb``, the ratios ``a / za`` and ``b / zb`` decide.
+    On the central path (``a za = b zb = mu``) a positive vertex has ``a / za = a^2 / mu`` and
+    ``b / zb = mu / zb^2``, far apart, and a zero vertex has ``mu / za^2`` and ``mu / zb^2``, close
+    unless it is on the edge of entering. A side whose ratio exceeds the other's by ``SIGN_RATIO``
+    gives the sign; otherwise the vertex is zero, not yet resolved.
+
+    Both tests pass where the values dwarf ``lam w``, as in a region of most of a fine mesh (values
+    of ~1e4 in the scaled variables against multipliers of ~1e-9): the bound side ``b = mu / zb``
+    then exceeds ``zb`` until ``mu`` is below ``zb^2``, long after the stopping test. The two tests
+    alone made such a vertex zero however large its value: 391 vertices with values up to 1.1 on a
+    194k-vertex mesh, whose polish then did not converge.
+    """
+    pos, neg = a > za, b > zb
+    both = pos & neg
+    if both.any():
+        r = (a[both] * zb[both]) / (b[both] * za[both])
+        pos[both], neg[both] = r > SIGN_RATIO, r < 1.0 / SIGN_RATIO
+    return pos.astype(np.int8) - neg.astype(np.int8)
 
 
 def _mehrotra_start(fac, qs, ls):
@@ -470,13 +499,13 @@ def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None, max_it
             seen.add(sig)
         keep = ~wrong
         nwrong = int(wrong.sum())
-        if damped and nwrong + entering.size > 8:
+        if damped and nwrong + entering.size > 1:
             # only the larger half of the changes: leaving ranked by |x_i| Q_ii / lam w_i (how far a
             # sign flip is from zero), entering by relative violation
             diag = win.Q.diagonal()[Sl]
             sw = np.where(wrong, np.abs(x) * diag / lw[Sl], -1.0)
             se = viol[entering]
-            cut = np.sort(np.concatenate([sw[wrong], se]))[::-1][max(8, (nwrong + entering.size) // 2) - 1]
+            cut = np.sort(np.concatenate([sw[wrong], se]))[::-1][max(1, (nwrong + entering.size) // 2) - 1]
             keep = ~wrong | (sw < cut)
             entering = entering[se >= cut]
         S_new = np.concatenate([S[keep], win.W[entering]])
