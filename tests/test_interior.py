@@ -11,7 +11,7 @@ import pytest
 from lqh.core.energy import kkt_certificate, kkt_residual, objective
 from lqh.core.fields import LocalizedField
 from lqh.core.shapes import grid, icosphere
-from lqh.solvers import interior
+from lqh.solvers import base, interior
 from lqh.solvers.local import lam_for_radius
 
 from reference import assert_matches_reference
@@ -120,7 +120,7 @@ def test_an_iterate_carried_to_a_larger_window_keeps_its_values_and_centres_the_
 
 
 def test_without_cholmod_the_other_factors_serve(forced, monkeypatch):
-    monkeypatch.setattr(interior, "_CVX", [None])
+    monkeypatch.setattr(base, "_CVX", [None])
     assert not interior.available()
     V, F = icosphere(3)
     field = LocalizedField(V, F)
@@ -244,8 +244,8 @@ def test_a_warm_solve_from_a_large_support_solves_cold():
 @pytest.mark.parametrize("lam", [1.0, 0.1])
 def test_a_guess_covering_most_of_the_mesh_is_solved_by_the_active_set_method(lam):
     """The camel head, biharmonic, consistent: at lam 1 and 0.1 the support is the whole mesh. A window
-    would be the mesh, and the interior point's signs were what the polish and PDAS then failed on (59
-    iterations at lam 1; at lam 0.1 out of budget, 'inaccurate'); from the guess PDAS takes one step."""
+    would be the mesh; from the guess PDAS takes one step, where the interior point and its polish take
+    seven factorisations."""
     from conftest import shared_mesh
     import lqh
     m = lqh.read_mesh(shared_mesh("camelhead.off"))

@@ -156,14 +156,102 @@ class CholeskyFactor:
         return x
 
 
+_CVX = []
+
+
+def _cvx():
+    """``(cvxopt, cvxopt.cholmod)`` imported on first use (an import that one-shot commands whose
+    regions are small need not pay for), or None when cvxopt is not installed."""
+    if not _CVX:
+        try:
+            import cvxopt
+            import cvxopt.cholmod
+        except ImportError:             # pragma: no cover - a declared dependency; other factors serve
+            _CVX.append(None)
+        else:
+            cvxopt.cholmod.options["supernodal"] = 2       # supernodal factorisation
+            cvxopt.cholmod.options["postorder"] = True
+            _CVX.append((cvxopt, cvxopt.cholmod))
+    return _CVX[0]
+
+
+def cholmod_available():
+    """True when CHOLMOD's supernodal factorisation (cvxopt) is importable."""
+    return _cvx() is not None
+
+
+# ----- sparse Cholesky with a reusable symbolic analysis ----------------------------------------
+class SymbolicCholesky:
+    """Cholesky factors of SPD matrices sharing one sparsity pattern (given as sorted CSR).
+
+    ``factor(data)`` refactors for new values on that pattern (CSR order);
+    ``solve(b)`` solves with the latest factor. CHOLMOD analyses the pattern
+    once (AMD ordering, supernodal); without it each ``factor`` is a fresh
+    cholespy (or SuperLU) factorisation.
+    """
+
+    def __init__(self, A):
+        A = sp.csr_matrix(A)
+        self.n = A.shape[0]
+        self._indptr, self._indices = A.indptr, A.indices
+        self._cv = _cvx()
+        rows = np.repeat(np.arange(self.n), np.diff(A.indptr))
+        if self._cv is not None:
+            cvxopt, cholmod = self._cv
+            # CSR upper triangle = CSC lower triangle of the symmetric matrix
+            # CSR upper triangle = CSC lower triangle of the symmetric matrix; the entries taken in
+            # column-major order, the order of a cvxopt matrix's values, so that each factorisation
+            # replaces the values (.V) of one matrix built here instead of building a new one
+            lower = np.flatnonzero(A.indices >= rows)
+            self._take = lower[np.lexsort((A.indices[lower], rows[lower]))]
+            I, J = A.indices[self._take].astype(np.int64), rows[self._take].astype(np.int64)
+            self._M = cvxopt.spmatrix(self._values(A.data), cvxopt.matrix(I), cvxopt.matrix(J), (self.n, self.n))
+            self._F = cholmod.symbolic(self._M, uplo="L")
+        self._f = None
+        self.factor(A.data)
+
+    def _values(self, data):
+        return self._cv[0].matrix(np.ascontiguousarray(data[self._take], dtype=np.float64))
+
+    def factor(self, data):
+        if self._cv is not None:
+            self._M.V = self._values(data)
+            self._cv[1].numeric(self._M, self._F)
+            return
+        A = sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n, self.n))
+        try:
+            self._f = CholeskyFactor(A)
+        except (ValueError, RuntimeError):
+            self._f = splu_spd(A.T)
+
+    def solve(self, b):
+        if self._cv is not None:
+            b = np.asarray(b, dtype=np.float64)
+            B = self._cv[0].matrix(np.array(b, dtype=np.float64, order="F"))
+            self._cv[1].solve(self._F, B)
+            return np.array(B).reshape(b.shape, order="F") if b.ndim == 2 else np.array(B).ravel()
+        return self._f.solve(np.asarray(b, dtype=np.float64))
+
+
+#: Support systems of at least this many vertices are factored by CHOLMOD's supernodal Cholesky
+#: (:class:`SymbolicCholesky`, cvxopt) when it is installed: a factorisation and one solve of
+#: biharmonic supports of the refined horse took 0.45x SuperLU's time at 10k vertices, 0.36x at
+#: 20k, 0.34x at 50k and 0.27x at 193k (README, "Factorisations"). Smaller ones keep SuperLU
+#: (and the drag's Cholesky base), whose costs the local solver's border limits were set from.
+CHOLMOD_MIN = 10_000
+
+
 def factor_spd(A, many_solves=False):
     """A factor of the symmetric positive definite ``A`` with a ``solve`` method.
 
+    At ``CHOLMOD_MIN`` vertices and more, CHOLMOD's supernodal Cholesky (cvxopt) when installed.
     ``many_solves``: the factor will serve many solves (a warm drag's base),
     so a Cholesky factor with faster solves is worth its dearer build. A
     matrix CHOLMOD finds not positive definite falls back to SuperLU, whose
     result the caller's certification then judges, as it always does.
     """
+    if A.shape[0] >= CHOLMOD_MIN and cholmod_available():
+        return SymbolicCholesky(A)
     if many_solves and _cholespy is not None and A.shape[0] > 0:
         try:
             return CholeskyFactor(A)

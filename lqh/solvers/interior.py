@@ -56,27 +56,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from lqh.core.energy import rounding_gamma
-from lqh.solvers.base import CholeskyFactor, RunResult, certified_status, refine_on_support, splu_spd
+from lqh.solvers.base import RunResult, SymbolicCholesky, certified_status, cholmod_available, refine_on_support
 from lqh.solvers.kernels import K
-
-_CVX = []
-
-
-def _cvx():
-    """``(cvxopt, cvxopt.cholmod)`` imported on first use (an import that one-shot commands whose
-    regions are small need not pay for), or None when cvxopt is not installed."""
-    if not _CVX:
-        try:
-            import cvxopt
-            import cvxopt.cholmod
-        except ImportError:             # pragma: no cover - a declared dependency; other factors serve
-            _CVX.append(None)
-        else:
-            cvxopt.cholmod.options["supernodal"] = 2       # supernodal factorisation
-            cvxopt.cholmod.options["postorder"] = True
-            _CVX.append((cvxopt, cvxopt.cholmod))
-    return _CVX[0]
-
 
 @dataclass
 class LargeRegionSettings:
@@ -87,11 +68,13 @@ class LargeRegionSettings:
         vertices; below it the active-set method is as fast or faster.
     max_guess_share : a guess covering more than this share of the free
         vertices is first given ``settle_iter`` active-set steps from the guess
-        itself. Where the support is the whole mesh they settle it (the
-        interior point's signs there are worse than the guess's); where the
-        guess overshoots a large support that is not the whole mesh, they do
-        not, and this method takes over on the whole mesh.
-    settle_iter : the number of those steps.
+        itself. Where the support is the whole mesh one step settles it (the
+        camel head at lam 1: one factorisation, where the interior point takes
+        seven); where the guess overshoots a large support that is not the
+        whole mesh, it does not, and this method takes over on the whole mesh.
+    settle_iter : the number of those steps. More did not settle the
+        overshooting guesses either (5 steps on the 194k refined horse cost
+        five factorisations of the whole mesh before the interior point).
     window_size : the interior point's window is the guess grown ring by ring
         (mesh edges) to this many times the guess's size. The guess is a disk
         of 0.85 times the scaling law's radius, so about 0.7 of the support
@@ -130,7 +113,7 @@ class LargeRegionSettings:
 
     min_guess: int = 1500
     max_guess_share: float = 0.9
-    settle_iter: int = 5
+    settle_iter: int = 1
     window_size: float = 1.75
     regrow_size: float = 1.5
     previous_size: float = 1.1
@@ -150,59 +133,7 @@ SETTINGS = LargeRegionSettings()
 
 def available():
     """True when CHOLMOD (cvxopt) is importable: the method's factorisations are then cheap."""
-    return _cvx() is not None
-
-
-# ----- sparse Cholesky with a reusable symbolic analysis ----------------------------------------
-class SymbolicCholesky:
-    """Cholesky factors of SPD matrices sharing one sparsity pattern (given as sorted CSR).
-
-    ``factor(data)`` refactors for new values on that pattern (CSR order);
-    ``solve(b)`` solves with the latest factor. CHOLMOD analyses the pattern
-    once (AMD ordering, supernodal); without it each ``factor`` is a fresh
-    cholespy (or SuperLU) factorisation.
-    """
-
-    def __init__(self, A):
-        A = sp.csr_matrix(A)
-        self.n = A.shape[0]
-        self._indptr, self._indices = A.indptr, A.indices
-        self._cv = _cvx()
-        rows = np.repeat(np.arange(self.n), np.diff(A.indptr))
-        if self._cv is not None:
-            cvxopt, cholmod = self._cv
-            # CSR upper triangle = CSC lower triangle of the symmetric matrix
-            # CSR upper triangle = CSC lower triangle of the symmetric matrix; the entries taken in
-            # column-major order, the order of a cvxopt matrix's values, so that each factorisation
-            # replaces the values (.V) of one matrix built here instead of building a new one
-            lower = np.flatnonzero(A.indices >= rows)
-            self._take = lower[np.lexsort((A.indices[lower], rows[lower]))]
-            I, J = A.indices[self._take].astype(np.int64), rows[self._take].astype(np.int64)
-            self._M = cvxopt.spmatrix(self._values(A.data), cvxopt.matrix(I), cvxopt.matrix(J), (self.n, self.n))
-            self._F = cholmod.symbolic(self._M, uplo="L")
-        self._f = None
-        self.factor(A.data)
-
-    def _values(self, data):
-        return self._cv[0].matrix(np.ascontiguousarray(data[self._take], dtype=np.float64))
-
-    def factor(self, data):
-        if self._cv is not None:
-            self._M.V = self._values(data)
-            self._cv[1].numeric(self._M, self._F)
-            return
-        A = sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n, self.n))
-        try:
-            self._f = CholeskyFactor(A)
-        except (ValueError, RuntimeError):
-            self._f = splu_spd(A.T)
-
-    def solve(self, b):
-        if self._cv is not None:
-            B = self._cv[0].matrix(np.array(b, dtype=np.float64))
-            self._cv[1].solve(self._F, B)
-            return np.array(B).ravel()
-        return self._f.solve(np.asarray(b, dtype=np.float64))
+    return cholmod_available()
 
 
 # ----- windows ---------------------------------------------------------------------------------

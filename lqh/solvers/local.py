@@ -421,8 +421,7 @@ class LocalBackend:
                 # covers most of it), then an exact polish (lqh.solvers.interior). If the polish does
                 # not converge, the active-set method starts from the guess (the interior point's
                 # signs are then what failed), with as much work again as the interior point took:
-                # where both fail (signs set by values at rounding level, as on a refined face scan
-                # at a support of two thirds of the mesh), the solve ends in a bounded time
+                # where both fail, the solve ends after a bounded number of iterations
                 big = interior.solve_cold(prob, S, self._is_free, self._pm, nzC, settings=ls,
                                           should_stop=self.should_stop, previous=previous)
                 if big.kkt is not None:
