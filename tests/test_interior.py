@@ -379,3 +379,46 @@ def test_the_polish_breaks_a_cycle_of_a_few_changes(monkeypatch):
     u[res.S] = res.x
     assert kkt_residual(prob.Q, w, 1.0, u, prob.free) <= 1e-9
     np.testing.assert_allclose(u, best[1], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("lam", [1.0, 0.1])
+def test_the_method_on_a_whole_mesh_support_of_a_real_scan(forced, monkeypatch, lam):
+    """The camel head at lam 1 and 0.1, the interior point forced on the whole mesh (the support is
+    all 11,381 vertices): certified by the whole-mesh certificate, recomputed here, in a few
+    factorisations, with the objective of the active-set method's solve from the guess. Before the
+    sign test weighed the two ratios, the interior point called most vertices zero and the polish
+    went out of its budget."""
+    from conftest import shared_mesh
+    import lqh
+    m = lqh.read_mesh(shared_mesh("camelhead.off"))
+    field = LocalizedField(m.V, m.F)
+    res = field.solve([0], [1.0], lam)
+    assert forced and forced[-1].status == "solved" and forced[-1].ipm_iterations > 0
+    assert res.status == "solved" and res.factorizations <= 12 and len(res.support) == len(m.V)
+    prob = field.problem([0], [1.0], lam)
+    assert kkt_certificate(prob.Q, prob.w, lam, res.u, prob.free).certifies(prob.tol)
+    forced.clear()
+    monkeypatch.setattr(interior.SETTINGS, "max_guess_share", 0.9)     # the default route: one PDAS step from the guess
+    ref = LocalizedField(m.V, m.F, E=field.E).solve([0], [1.0], lam)
+    assert ref.status == "solved" and not forced
+    o1, o2 = objective(prob.Q, prob.w, lam, res.u), objective(prob.Q, prob.w, lam, ref.u)
+    assert abs(o1 - o2) <= 1e-9 * abs(o2)
+
+
+@pytest.mark.slow
+def test_a_region_of_most_of_a_refined_scan_is_certified():
+    """The horse refined once by libigl's upsample (193,934 vertices) at lam 111, radius ~0.5: the
+    support is all but one free vertex. Certified (whole-mesh certificate, recomputed here). Before
+    the sign test weighed the two ratios, this solve failed after ~65 s."""
+    import igl
+    from conftest import shared_mesh
+    import lqh
+    m = lqh.read_mesh(shared_mesh("horse.ply"))
+    V, F = igl.upsample(m.V, m.F)
+    field = LocalizedField(V, F)
+    from lqh.bench.solver import pick_handle
+    h = pick_handle(V)
+    res = field.solve([h], [1.0], 111.0)
+    assert res.status == "solved" and len(res.support) > 0.99 * len(V), res.message
+    prob = field.problem([h], [1.0], 111.0)
+    assert kkt_certificate(prob.Q, prob.w, prob.lam, res.u, prob.free).certifies(prob.tol)
