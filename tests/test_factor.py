@@ -154,3 +154,29 @@ def test_a_cholesky_base_serves_more_new_border_columns_than_a_superlu_one():
     assert x is not None and chol.last_bordered
     np.testing.assert_allclose(x, direct, rtol=0, atol=1e-9 * np.abs(direct).max())
     assert local._Base(Q, B, pm, many_solves=False).solve(Q, S, rhs, max_border=200) is None
+
+
+def test_large_support_systems_factor_with_cholmods_supernodal_cholesky():
+    """At CHOLMOD_MIN vertices factor_spd gives cvxopt's CHOLMOD: 1-D and 2-D right-hand sides solve
+    to rounding against SuperLU, and an indefinite matrix falls back to SuperLU."""
+    from lqh.solvers import base
+    if not base.cholmod_available():
+        pytest.skip("cvxopt not installed")
+    n = base.CHOLMOD_MIN
+    V, F = lqh.grid(100, n // 100)
+    Q = build_energy(V, F).Q.tocsr()
+    A = (Q + sp.identity(Q.shape[0]) * 1e-3 * abs(Q).max()).tocsr()       # n vertices, positive definite
+    assert A.shape[0] == n
+    f = factor_spd(A.T.tocsc())
+    assert isinstance(f, base.SymbolicCholesky)
+    small = factor_spd(A[:n - 1][:, :n - 1].T.tocsc())
+    assert not isinstance(small, base.SymbolicCholesky)
+    rng = np.random.default_rng(0)
+    B = rng.standard_normal((A.shape[0], 3))
+    ref = sla.splu(A.tocsc()).solve(B)
+    np.testing.assert_allclose(f.solve(B), ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+    np.testing.assert_allclose(f.solve(B[:, 1]), ref[:, 1], rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+    indefinite = (A - sp.identity(A.shape[0]) * 2 * abs(A).max()).tocsr()
+    g = factor_spd(indefinite.T.tocsc())
+    assert not isinstance(g, base.SymbolicCholesky)
+    np.testing.assert_allclose(indefinite @ g.solve(B[:, 0]), B[:, 0], atol=1e-8)

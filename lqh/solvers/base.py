@@ -198,7 +198,6 @@ class SymbolicCholesky:
         rows = np.repeat(np.arange(self.n), np.diff(A.indptr))
         if self._cv is not None:
             cvxopt, cholmod = self._cv
-            # CSR upper triangle = CSC lower triangle of the symmetric matrix
             # CSR upper triangle = CSC lower triangle of the symmetric matrix; the entries taken in
             # column-major order, the order of a cvxopt matrix's values, so that each factorisation
             # replaces the values (.V) of one matrix built here instead of building a new one
@@ -247,11 +246,14 @@ def factor_spd(A, many_solves=False):
     At ``CHOLMOD_MIN`` vertices and more, CHOLMOD's supernodal Cholesky (cvxopt) when installed.
     ``many_solves``: the factor will serve many solves (a warm drag's base),
     so a Cholesky factor with faster solves is worth its dearer build. A
-    matrix CHOLMOD finds not positive definite falls back to SuperLU, whose
-    result the caller's certification then judges, as it always does.
+    matrix either CHOLMOD finds not positive definite falls back to SuperLU,
+    whose result the caller's certification then judges, as it always does.
     """
     if A.shape[0] >= CHOLMOD_MIN and cholmod_available():
-        return SymbolicCholesky(A)
+        try:
+            return SymbolicCholesky(A)
+        except ArithmeticError:          # cvxopt's CHOLMOD found it not positive definite
+            pass
     if many_solves and _cholespy is not None and A.shape[0] > 0:
         try:
             return CholeskyFactor(A)
