@@ -36,8 +36,8 @@ from lqh.solvers import interior
 from lqh.solvers.base import splu_spd
 
 #: target supports of the large benchmark (each run where it is below MAX_FRACTION of the mesh)
-TARGETS = (1_000, 5_000, 20_000, 50_000)
-MAX_FRACTION = 0.6
+TARGETS = (1_000, 5_000, 20_000, 50_000, 100_000)
+MAX_FRACTION = 0.7
 #: the generated mesh: icosphere(7), 163,842 vertices
 GENERATED_LEVEL = 7
 #: calibration solves per target (each is a cold solve of about the target's size)
