@@ -1,7 +1,7 @@
 """``lqh bench --large``: cold and warm solves of large influence regions against a lower bound.
 
-One row per (mesh, target support): supports of about 1k, 5k, 20k and 50k
-vertices (those below 60% of the mesh) on a generated icosphere of 163,842
+One row per (mesh, target support): supports of about 1k, 5k, 20k, 50k and 100k
+vertices (those up to 70% of the mesh) on a generated icosphere of 163,842
 vertices and on the meshes given on the command line. One handle
 (:func:`lqh.bench.solver.pick_handle`), ``p = 1``, the biharmonic energy in
 the consistent discretization, ``lam`` calibrated by local solves.

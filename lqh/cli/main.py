@@ -123,7 +123,7 @@ def _add_bench(sub):
     p.add_argument("--warm", action="store_true",
                    help="also time an interactive drag (20 warm solves at +2%% each) per workload")
     p.add_argument("--large", action="store_true",
-                   help="instead: large influence regions (supports of ~1k, 5k, 20k, 50k vertices) on a "
+                   help="instead: large influence regions (supports of ~1k, 5k, 20k, 50k, 100k vertices) on a "
                         "163,842-vertex icosphere and the given meshes: cold, warm after lam +10%% and p +5%%, "
                         "the lower bound")
 
