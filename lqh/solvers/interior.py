@@ -228,6 +228,9 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None, start=None
     stops (1e-9 / 1e-5) save 0-2 iterations on 3k-17k supports, but on a 43k
     support leave ~10k signs of the rim's faint bands wrong, which the polish
     does not settle in 40 steps (with the tighter gap it certifies in one).
+    With the sign test of :func:`_signs`, a gap of 1e-9 saved 9% of the
+    factorisations of eight cold solves of 5k-38k supports, but re-solves at
+    p +5% then took up to 65% more (43 against 26 at 38k), so 1e-12 stays.
 
     ``start`` : an :class:`Iterate` to start from instead of Mehrotra's point
     (one carried from a smaller window, still well inside the central path's
