@@ -410,6 +410,24 @@ def test_radius_control_stops_at_a_jump_of_the_extent_without_bisecting_it_to_no
     assert "closest this mesh allows" in r.message
 
 
+def _plant_failure(monkeypatch, nth, status):
+    """Make the ``nth`` field solve (1-based) report ``status`` with the message "planted failure";
+    returns the list of every solve's real status, in order."""
+    from lqh.core.fields import LocalizedField
+    real = LocalizedField.solve
+    calls = []
+
+    def solve(self, *args, **kwargs):
+        res = real(self, *args, **kwargs)
+        calls.append(res.status)
+        if len(calls) == nth:
+            res.status, res.message = status, "planted failure"
+        return res
+
+    monkeypatch.setattr(LocalizedField, "solve", solve)
+    return calls
+
+
 def test_radius_control_keeps_the_closest_certified_step_and_says_why_it_stopped(monkeypatch):
     """A search step whose solve is not certified ends the search: the result is the closest certified
     step (here the first), not the uncertified one, and the message names the stop instead of blaming
@@ -417,16 +435,7 @@ def test_radius_control_keeps_the_closest_certified_step_and_says_why_it_stopped
     from lqh.core.fields import LocalizedField
     V, F = lqh.icosphere(4)
     real = LocalizedField.solve
-    calls = []
-
-    def second_fails(self, *args, **kwargs):
-        res = real(self, *args, **kwargs)
-        calls.append(res.status)
-        if len(calls) == 2:
-            res.status, res.message = "inaccurate", "planted failure"
-        return res
-
-    monkeypatch.setattr(LocalizedField, "solve", second_fails)
+    calls = _plant_failure(monkeypatch, 2, "inaccurate")
     d = Deformer(V, F, mode="grouped").set_handles([[0]])
     r = d.deform(offsets=[[0.0, 0.0, 0.05]], radius=0.6)
     assert len(calls) == 2, calls                       # the first step misses 0.6 by more than 2%
@@ -501,22 +510,13 @@ def test_radius_control_stopped_by_its_first_step_does_not_blame_the_mesh(monkey
 
 
 def test_radius_control_steps_back_to_the_largest_region_it_can_certify(monkeypatch):
-    """A first step whose solve is not certified (a region too large for the mesh's precision, as half
-    of the 194k-vertex refined horse): the search steps back to lam * STEP_BACK, whose certified field is
-    the answer, at a smaller radius, and the message says why; the field is a plain solve's at its lam."""
+    """A first step whose solve is not certified (planted here): the search steps back to
+    lam * STEP_BACK, whose certified field is the answer, at a smaller radius, and the message says
+    why; the field is a plain solve's at its lam."""
     from lqh.core.fields import LocalizedField
     V, F = lqh.icosphere(4)
     real = LocalizedField.solve
-    calls = []
-
-    def first_fails(self, *args, **kwargs):
-        res = real(self, *args, **kwargs)
-        calls.append(res.status)
-        if len(calls) == 1:
-            res.status, res.message = "failed", "planted failure"
-        return res
-
-    monkeypatch.setattr(LocalizedField, "solve", first_fails)
+    calls = _plant_failure(monkeypatch, 1, "failed")
     off = [[0.0, 0.0, 0.05]]
     r = Deformer(V, F, mode="grouped").set_handles([[0]]).deform(offsets=off, radius=0.6)
     assert r.status == "solved" and r.solves == 2 and len(calls) == 2
