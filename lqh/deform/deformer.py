@@ -549,7 +549,7 @@ class Deformer:
             guess = np.flatnonzero(phi)
         self._group.should_stop = self.should_stop
         out = self._group.solve(C, P, lam, is_free, tol=self.tol, guess=guess, key=key, canonical=self._canonical)
-        part = _Part(out.status, out.kkt, out.iterations, "group", out.message)
+        part = _Part(out.status, out.kkt, out.iterations, "group", out.message, by_floor=out.by_floor)
         return out.U * self.scale, [part], 1
 
     def _solve_global(self):

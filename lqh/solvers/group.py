@@ -50,17 +50,23 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
+from lqh.core.energy import floor_gamma
 from lqh.solvers.kernels import K
-from lqh.solvers.base import factor_spd, splu_spd
+from lqh.solvers.base import SymbolicCholesky, factor_spd, splu_spd
+from lqh.solvers.group_smooth import GroupLargeSettings, smooth_start
 from lqh.solvers._kernels_np import gather, positions
 from lqh.solvers.local import principal_submatrix, posmap
 
-__all__ = ["GroupOutcome", "GroupSolver", "group_kkt_residual", "group_objective"]
+__all__ = ["GroupOutcome", "GroupSolver", "group_floor", "group_kkt_residual", "group_objective"]
 
 #: A small row (see GroupSolver._drop) this far from stationary, relative to lam w_i, gets a block step.
 SMALL_ROW_VIOLATION = 1e-2
 #: Newton steps without halving the largest relative gradient before block steps break a stall.
 STALL_STEPS = 8
+#: The smoothed start's settings (:class:`lqh.solvers.group_smooth.GroupLargeSettings`).
+LARGE = GroupLargeSettings()
+#: Working sets of at least this many vertices take direct Newton steps (GroupSolver.block_min).
+BLOCK_MIN = 2000
 
 
 @dataclass
@@ -73,6 +79,9 @@ class GroupOutcome:
     factorizations: int
     status: str            # "solved" or "inaccurate"
     message: str = ""
+    floor: float = 0.0     # the residual's rounding floor, max_i f_i / (lam w_i) (docs/method.md §3)
+    beyond: float = None   # the residual beyond that floor (the certificate's measure)
+    by_floor: bool = False # kkt is above tol and the floor made the certificate pass
 
 
 def _row_norms(X):
@@ -87,6 +96,16 @@ def group_violation(G, X, lw):
     r[nz] = _row_norms(G[nz] + (lw[nz] / nx[nz])[:, None] * X[nz]) / lw[nz]
     r[~nz] = np.maximum(_row_norms(G[~nz]) - lw[~nz], 0.0) / lw[~nz]
     return r
+
+
+def group_floor(absQ, gamma, rows, U, lw):
+    """Per row of ``rows``, the rounding floor of the group violation over ``lw``: ``gamma_i ||(|2Q| |U|)_i|| / lw_i``.
+
+    The scalar floor of docs/method.md §3 per coordinate (``absQ = |Q|``, ``gamma``
+    :func:`lqh.core.energy.floor_gamma`); the error of the row's gradient vector is at most the norm
+    of its coordinates' bounds."""
+    F = 2.0 * (absQ[rows] @ np.abs(U))
+    return gamma[rows] * _row_norms(F) / lw
 
 
 def group_kkt_residual(Q, w, lam, U, free):
@@ -150,6 +169,8 @@ class GroupSolver:
         self.w = np.asarray(w, dtype=np.float64)
         self.max_newton = max_newton
         self._diag = self.Q.diagonal()
+        self._absQ = abs(self.Q)                 # the certificate's rounding floor (group_floor)
+        self._gamma = floor_gamma(self.Q)
         self._pm = posmap(self.Q.shape[0])   # scratch of the set kernels, this solver's own
         self.should_stop = None      # optional callable: True means stop (raises lqh.errors.Cancelled)
         self._warm = None            # (key, S, X)
@@ -163,6 +184,11 @@ class GroupSolver:
         self.loose_tol = 1e-2
         # inexact Newton: CG to this times the relative gradient (clipped to [1e-11, 1e-2])
         self.forcing = 1e-3
+        # a cold solve whose guess is large starts from the smoothed problem (None: never)
+        self.large = LARGE
+        # Newton steps on working sets of this many vertices and more factor the block Hessian
+        # (CHOLMOD) instead of running CG: there the rim's rows cost CG hundreds of iterations
+        self.block_min = BLOCK_MIN
 
     # -- neighbourhoods -------------------------------------------------
     def _neighbours(self, idx):
@@ -220,6 +246,12 @@ class GroupSolver:
         outer = 0
         message = ""
         loose = self.loose_tol > tol
+        if self.large is not None and len(S) >= (self.large.min_guess if X is None else self.large.warm_min):
+            # a large region: start from the smoothed problem on a window (lqh.solvers.group_smooth),
+            # warm from the last optimum when there is one
+            S, X, it, fa = self._smooth_start(S, C, P, lam, is_free, X)
+            iters += it
+            facts += fa
         while True:
             outer += 1
             if X is None:                       # cold: unregularised values on the guess
@@ -264,17 +296,44 @@ class GroupSolver:
         U = np.zeros((n, D))
         U[C] = P
         U[S] = X
-        kkt = self._certificate(U, S, C, lam, is_free)
+        kkt, floor, beyond = self._certificate(U, S, C, lam, is_free)
         self._warm = (key, S, X)
         obj = group_objective(Q, self.w, lam, U) if n <= 50_000 else self._local_objective(U, S, C, lam)
-        if kkt <= tol:
+        if kkt <= tol or beyond <= tol:
             status = "solved"
         else:
             status = "inaccurate"
             message = (f"group solver stopped at KKT {kkt:.1e} (tol {tol:.0e}) after {iters} Newton steps"
                        if iters >= self.max_newton else f"KKT residual {kkt:.1e} above tol {tol:.0e}")
+            message += f", {beyond:.1e} beyond its rounding floor"
         return GroupOutcome(U=U, support=S.copy(), kkt=kkt, objective=obj, iterations=iters,
-                            factorizations=facts, status=status, message=message)
+                            factorizations=facts, status=status, message=message, floor=floor, beyond=beyond,
+                            by_floor=kkt > tol and beyond <= tol)
+
+    def _smooth_start(self, S, C, P, lam, is_free, X=None):
+        """``(S, X, Newton steps, factorisations)`` from :func:`lqh.solvers.group_smooth.smooth_start` on the
+        guess ``S`` grown to ``window_size`` times its size, warm from values ``X`` on ``S`` when given;
+        ``(S, X, 0, 0)`` when it finds nothing or a factorisation fails (the caller then starts from ``X``,
+        or from the unregularised values on ``S``)."""
+        W = S
+        while len(W) < self.large.window_size * len(S):
+            grown = self._neighbours(W)
+            grown = grown[is_free[grown]]
+            if len(grown) == len(W):
+                break
+            W = grown
+        QWW, B = _blocks(self.Q, W, C, P, self._pm)
+        X0 = None
+        if X is not None:
+            X0 = np.zeros((len(W), P.shape[1]))
+            X0[np.searchsorted(W, S)] = X
+        try:
+            out = smooth_start(QWW, B, lam * self.w[W], float(_row_norms(P).max()), self.large, X0)
+        except ArithmeticError:
+            return S, X, 0, 0
+        if len(out.support) == 0:
+            return S, X, out.newton, out.factorizations
+        return W[out.support], out.X, out.newton, out.factorizations
 
     def _local_objective(self, U, S, C, lam):
         T = np.concatenate([S, C])
@@ -283,13 +342,18 @@ class GroupSolver:
         return float(np.einsum("ij,ij->", U[N], QU) + lam * np.dot(self.w[S], _row_norms(U[S])))
 
     def _certificate(self, U, S, C, lam, is_free):
+        """``(kkt, floor, beyond)`` of the whole mesh: the classic residual, its rounding floor and
+        the residual beyond that floor (docs/method.md §3), computed where ``2 Q U`` can be non-zero."""
         T = np.concatenate([S, C])
         N = self._neighbours(T)
         N = N[is_free[N]]
         if len(N) == 0:
-            return 0.0
+            return 0.0, 0.0, 0.0
+        lw = lam * self.w[N]
         G = 2.0 * (self.Q[N][:, T] @ U[T])
-        return float(group_violation(G, U[N], lam * self.w[N]).max())
+        viol = group_violation(G, U[N], lw)
+        f = group_floor(self._absQ, self._gamma, N, U, lw)
+        return float(viol.max()), float(f.max()), float(np.maximum(viol - f, 0.0).max())
 
     # -- the smooth problem on a fixed working set ----------------------
     def _unregularised(self, S, C, P):
@@ -317,7 +381,8 @@ class GroupSolver:
                 from lqh.errors import Cancelled
                 raise Cancelled("the solve was superseded by a newer request")
             if blocks is None or not np.array_equal(blocks[0], S):
-                blocks = (S, *_blocks(self.Q, S, C, P, self._pm))
+                # (S, Q_SS, Q_SC P, |Q_SS|, |Q_SC| |P|): the last two for the rows' rounding floor
+                blocks = (S, *_blocks(self.Q, S, C, P, self._pm), *_blocks(self._absQ, S, C, np.abs(P), self._pm))
             QSS, B = blocks[1], blocks[2]
             lw = lam * self.w[S]
             dq = self._diag[S]
@@ -332,6 +397,10 @@ class GroupSolver:
             rows = _row_norms(grad) / lw
             grel = float(rows.max())
             if grel <= 0.5 * tol or iters >= self.max_newton:
+                break
+            # at the rounding floor (docs/method.md §3): further steps only move the rounding
+            floor = self._gamma[S] * _row_norms(2.0 * (blocks[3] @ np.abs(X) + blocks[4])) / lw
+            if float((rows - floor).max()) <= 0.5 * tol:
                 break
             hist.append(grel)
             if len(hist) > STALL_STEPS and grel > 0.5 * hist[-1 - STALL_STEPS]:
@@ -377,10 +446,12 @@ class GroupSolver:
             X = X_new
         return X, S, iters, facts
 
-    @staticmethod
-    def _newton_step_fresh(QSS, c, Nrm, g):
-        """``H d = -g`` by a fresh sparse LU of the block Hessian: the canonical finish, whose
-        bits must not depend on factorisations kept from earlier steps. Returns ``(d, 1)``."""
+    def _newton_step_fresh(self, QSS, c, Nrm, g):
+        """``H d = -g`` by a fresh factorisation of the block Hessian (sparse LU; Cholesky from
+        ``block_min`` vertices): the canonical finish, whose bits must not depend on factorisations
+        kept from earlier steps. Returns ``(d, 1)``."""
+        if len(Nrm) >= self.block_min:
+            return self._newton_step_block(QSS, c, Nrm, g), 1
         return splu_spd(_hessian(QSS, c, Nrm)).solve(-g), 1
 
     def _newton_step_scalar(self, S, QSS, c, Nrm, g, rtol=1e-11):
@@ -394,6 +465,8 @@ class GroupSolver:
         not converge, a block LU. Returns ``(d, factorisations)``.
         """
         k, D = Nrm.shape
+        if k >= self.block_min:
+            return self._newton_step_block(QSS, c, Nrm, g), 1
         Qk = (QSS.indptr, QSS.indices, QSS.data)
         Nrm = np.ascontiguousarray(Nrm)
 
@@ -416,6 +489,20 @@ class GroupSolver:
         if d is not None:
             return d, fresh
         return splu_spd(_hessian(QSS, c, Nrm)).solve(-g), fresh + 1
+
+    @staticmethod
+    def _newton_step_block(QSS, c, Nrm, g):
+        """``H d = -g`` by a Cholesky factor of the block Hessian (CHOLMOD when installed)."""
+        H = _hessian(QSS, c, Nrm).tocsr()
+        H.sort_indices()
+        try:
+            F = SymbolicCholesky(H)
+        except ArithmeticError:                  # not positive definite to CHOLMOD: SuperLU judges
+            F = splu_spd(H)
+        # one step of iterative refinement: the rim's curvature lw / ||x|| makes H ill-conditioned,
+        # and without it the Newton steps stall at the solve's error (1e-6 on a 35k-vertex rotation)
+        d = F.solve(-g)
+        return d + F.solve(-g - H @ d)
 
     @staticmethod
     def _f(QSS, B, X, lw, QX=None, nx=None):
