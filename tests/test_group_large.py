@@ -109,15 +109,19 @@ def test_the_smoothed_problem_identifies_the_support_of_a_small_group_problem():
 
 @pytest.mark.parametrize("lam", [1.0, 0.1])
 def test_a_group_field_at_the_rounding_floor_is_solved_and_agrees_with_clarabel(lam, monkeypatch):
-    """The graded sheet of tests/test_certificate.py, rotated at small lam: the whole sheet moves and
-    the classic residual is above tol by what rounding explains (docs/method.md §3). The field is
-    "solved", says the floor certified it, and has Clarabel's objective; without the floor it is not."""
+    """The graded sheet of tests/test_certificate.py, rotated at small lam: the whole sheet moves, and
+    the working-set method ends with a classic residual above tol by what rounding explains
+    (docs/method.md §3; "inaccurate" before the floor). Its field is "solved", says the floor certified
+    it, and has Clarabel's objective; without the floor it is not. The smoothed start may end below
+    tol; then it says the floor was not needed."""
     V, F = mask()
     h = int(np.argmin(np.linalg.norm(V[:, :2] - [0.3, 0.2], axis=1)))
     for method in ("smoothed", "working set"):
         d, res, U = rotated(V, F, lam, method, handle=h)
-        assert res.status == "solved" and res.certified_by_floor, res.message
-        assert res.kkt_residual > 1e-6
+        assert res.status == "solved", res.message
+        assert res.certified_by_floor == (res.kkt_residual > 1e-6)
+        if method == "working set":               # it ends at the floor, above tol (inaccurate before)
+            assert res.certified_by_floor
         C = d.handle_vertices()
         _, obj_ref = clarabel_group_reference(d.E, C, U[C], lam, free_vertices(d.E, C))
         assert abs(objective(d, lam, U) - obj_ref) <= 1e-8 * abs(obj_ref)
@@ -150,7 +154,7 @@ def test_the_block_newton_step_solves_the_newton_system():
 def test_a_rotation_over_most_of_the_horse_is_certified():
     """A rotation on the 48k-vertex horse whose region is 35k vertices (lam 60): the working-set method
     alone ran out of Newton steps here; the smoothed start certifies it."""
-    m = shared_mesh("horse.ply")
+    m = lqh.read_mesh(shared_mesh("horse.ply"))
     d = Deformer(m.V, m.F).set_handles([nearest(m.V, 20000, 200)])
     res = d.deform(rotations=[rotation_matrix([0, 0, 1], np.deg2rad(10))], lam=60.0)
     assert res.status == "solved", res.message

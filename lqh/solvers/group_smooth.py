@@ -58,6 +58,7 @@ class GroupLargeSettings:
         largest handle displacement norm.
     stage_tol : a stage ends when every row's gradient is below this share of
         ``lam w_i``.
+    final_tol : the same for the last stage, whose end starts the exact method.
     stage_newton : Newton steps one stage may take.
     cg_rtol : relative residual of the conjugate-gradient Newton solves.
     tangent_rtol : the same for the predictor's tangent solve.
@@ -75,12 +76,13 @@ class GroupLargeSettings:
     min_guess: int = 2000
     window_size: float = 1.4
     eps_start: float = 1e-2
-    eps_factor: float = 0.1
+    eps_factor: float = 0.3
     eps_stop: float = 1e-9
-    stage_tol: float = 0.1
+    stage_tol: float = 0.3
+    final_tol: float = 0.1
     stage_newton: int = 30
     cg_rtol: float = 0.1
-    tangent_rtol: float = 1e-4
+    tangent_rtol: float = 1e-2
     support_ratio: float = 10.0
     warm_min: int = 8000
     warm_eps: float = 1e-5
@@ -200,9 +202,10 @@ def smooth_start(QWW, B, lw, scale, settings=None, X0=None):
     eps = (st.eps_start if X0 is None else max(st.warm_eps, st.eps_stop)) * scale
     newton = 0
     while True:
+        last = eps <= st.eps_stop * scale * (1.0 + 1e-9)
         for _ in range(st.stage_newton):
             s, g = prob.terms(X, eps)
-            if float((_row_norms(g) / lw).max()) <= st.stage_tol:
+            if float((_row_norms(g) / lw).max()) <= (st.final_tol if last else st.stage_tol):
                 break
             prob.refactor(X, s, eps)
             d = prob.solve(X, s, -g, st.cg_rtol)
@@ -211,7 +214,7 @@ def smooth_start(QWW, B, lw, scale, settings=None, X0=None):
             if X_new is None:
                 break
             X = X_new
-        if eps <= st.eps_stop * scale * (1.0 + 1e-9):
+        if last:
             break
         # predictor: X(eps) moves along dX/deps, H dX/deps = lw eps X / s^3 (the last factor preconditions)
         s, _ = prob.terms(X, eps)
