@@ -315,6 +315,9 @@ class GroupSolver:
         guess ``S`` grown to ``window_size`` times its size, warm from values ``X`` on ``S`` when given;
         ``(S, X, 0, 0)`` when it finds nothing or a factorisation fails (the caller then starts from ``X``,
         or from the unregularised values on ``S``)."""
+        scale = float(_row_norms(P).max()) if len(P) else 0.0
+        if not scale > 0:                        # nothing moves: nothing to smooth
+            return S, X, 0, 0
         W = S
         while len(W) < self.large.window_size * len(S):
             grown = self._neighbours(W)
@@ -328,7 +331,7 @@ class GroupSolver:
             X0 = np.zeros((len(W), P.shape[1]))
             X0[np.searchsorted(W, S)] = X
         try:
-            out = smooth_start(QWW, B, lam * self.w[W], float(_row_norms(P).max()), self.large, X0)
+            out = smooth_start(QWW, B, lam * self.w[W], scale, self.large, X0)
         except ArithmeticError:
             return S, X, 0, 0
         if len(out.support) == 0:
@@ -421,7 +424,10 @@ class GroupSolver:
                 continue
             Nrm = X / nx[:, None]
             k = len(S)
-            if reuse:
+            if k >= self.block_min:
+                # a large working set: a direct step (always a fresh factorisation, so canonical too)
+                step, fresh = self._newton_step_block(QSS, lw / nx, Nrm, grad.ravel()), 1
+            elif reuse:
                 # inexact Newton: far from the optimum a rough direction does (forcing term
                 # 1e-3 x the relative gradient, between 1e-11 and 1e-2); near it, full accuracy
                 rtol = min(max(self.forcing * grel, 1e-11), 1e-2)
@@ -446,12 +452,10 @@ class GroupSolver:
             X = X_new
         return X, S, iters, facts
 
-    def _newton_step_fresh(self, QSS, c, Nrm, g):
-        """``H d = -g`` by a fresh factorisation of the block Hessian (sparse LU; Cholesky from
-        ``block_min`` vertices): the canonical finish, whose bits must not depend on factorisations
-        kept from earlier steps. Returns ``(d, 1)``."""
-        if len(Nrm) >= self.block_min:
-            return self._newton_step_block(QSS, c, Nrm, g), 1
+    @staticmethod
+    def _newton_step_fresh(QSS, c, Nrm, g):
+        """``H d = -g`` by a fresh sparse LU of the block Hessian: the canonical finish, whose
+        bits must not depend on factorisations kept from earlier steps. Returns ``(d, 1)``."""
         return splu_spd(_hessian(QSS, c, Nrm)).solve(-g), 1
 
     def _newton_step_scalar(self, S, QSS, c, Nrm, g, rtol=1e-11):
@@ -465,8 +469,6 @@ class GroupSolver:
         not converge, a block LU. Returns ``(d, factorisations)``.
         """
         k, D = Nrm.shape
-        if k >= self.block_min:
-            return self._newton_step_block(QSS, c, Nrm, g), 1
         Qk = (QSS.indptr, QSS.indices, QSS.data)
         Nrm = np.ascontiguousarray(Nrm)
 
