@@ -25,7 +25,7 @@ def rotated(V, F, lam, method, handle=0, k=12, energy="biharmonic"):
     d = Deformer(V, F, energy=energy).set_handles([nearest(V, handle, k)])
     d._group = GroupSolver(d.E.Q, d.E.w)
     if method == "smoothed":
-        d._group.large, d._group.block_min = GroupLargeSettings(min_guess=1, warm_min=1), 1
+        d._group.large, d._group.block_min = GroupLargeSettings(min_guess=1), 1
     else:
         d._group.large, d._group.block_min = None, 10 ** 9
     res = d.deform(rotations=[rotation_matrix([0, 0, 1], 0.5)], lam=lam)
@@ -68,7 +68,7 @@ def test_the_smoothed_start_reaches_the_optimum_clarabel_finds(energy, lam, monk
 
 def test_a_warm_solve_through_the_smoothed_problem_reaches_the_optimum(monkeypatch):
     """The rotation turned further with the same deformer: a warm solve from the last optimum through the
-    smoothed problem (warm_min forced to 1), certified, with Clarabel's objective."""
+    smoothed problem (min_guess forced to 1), certified, with Clarabel's objective."""
     starts = []
     real = group_module.smooth_start
 
@@ -161,3 +161,90 @@ def test_a_rotation_over_most_of_the_horse_is_certified():
     assert len(res.support) > 30_000
     C = d.handle_vertices()
     assert group_kkt(d.E, 60.0, res.U / d.scale, free_vertices(d.E, C)) <= 1e-6 or res.certified_by_floor
+
+
+@pytest.mark.parametrize("axis", [[0, 0, 1], [1, 2, -2]])
+def test_a_rotation_about_one_axis_is_solved_in_its_plane(axis, monkeypatch):
+    """The displacements of a rotation about one axis lie in the plane across it, so the solver works in
+    two columns (``_span``). The field it returns has no component along the axis, is certified, and has
+    the objective and field of Clarabel's cone program in all three coordinates."""
+    widths = []
+    real = group_module._hessian
+
+    def spy(QSS, c, Nrm):
+        widths.append(Nrm.shape[1])
+        return real(QSS, c, Nrm)
+    monkeypatch.setattr(group_module, "_hessian", spy)
+    V, F = lqh.icosphere(3)
+    lam = 300.0
+    d = Deformer(V, F).set_handles([nearest(V, 0, 12)])
+    d._group = GroupSolver(d.E.Q, d.E.w)
+    d._group.block_min = 1                                # direct steps: _hessian sees the width
+    res = d.deform(rotations=[rotation_matrix(axis, 0.5)], lam=lam)
+    U = res.U / d.scale
+    assert widths and set(widths) == {2}
+    assert res.status == "solved" and res.kkt_residual <= 1e-6
+    a = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    assert np.abs(U @ a).max() <= 1e-12 * np.abs(U).max()
+    C = d.handle_vertices()
+    free = free_vertices(d.E, C)
+    np.testing.assert_array_equal(U[C], (d.handle_displacements() / d.scale))
+    assert group_kkt(d.E, lam, U, free) <= 1e-6
+    # Clarabel's default tolerance leaves its field 1.4e-6 (relative) off here; at 1e-12 it agrees to 5e-8
+    U_ref, obj_ref = clarabel_group_reference(d.E, C, U[C], lam, free, tol=1e-12)
+    assert abs(objective(d, lam, U) - obj_ref) <= 1e-8 * abs(obj_ref)
+    assert np.abs(U - U_ref).max() <= 1e-6 * np.abs(U).max()
+
+
+def test_handle_displacements_of_full_rank_keep_three_columns():
+    """A rotation plus a shift along its axis moves the handles in all three directions: no reduction."""
+    P = np.random.default_rng(0).normal(size=(12, 3))
+    assert group_module._span(P) is None
+    Pr = P[:, :2] @ np.array([[1.0, 0.0, 2.0], [0.0, 1.0, -1.0]])      # rank 2 in 3 columns
+    B = group_module._span(Pr)
+    assert B.shape == (3, 2)
+    np.testing.assert_allclose(Pr @ B @ B.T, Pr, atol=1e-12)
+
+
+def test_the_guess_of_a_cold_rotation_is_near_its_support(monkeypatch):
+    """The cold group solve's guess, the support of the scalar field of the handle displacements'
+    lengths in the group problem's units, is within 20% of the certified support."""
+    guesses = []
+    real = GroupSolver.solve
+
+    def spy(self, C, P, lam, is_free, tol=1e-6, guess=None, key=None, canonical=False):
+        guesses.append(guess)
+        return real(self, C, P, lam, is_free, tol, guess, key, canonical)
+    monkeypatch.setattr(GroupSolver, "solve", spy)
+    V, F = lqh.icosphere(4)
+    d = Deformer(V, F).set_handles([nearest(V, 0, 12)])
+    assert abs(np.log(d.scale)) > 1                       # units where lam and lam / scale differ
+    res = d.deform(rotations=[rotation_matrix([0, 0, 1], 0.5)], lam=300.0)
+    assert res.status == "solved" and guesses[0] is not None
+    free_support = np.setdiff1d(res.support, d.handle_vertices())
+    overlap = len(np.intersect1d(guesses[0], free_support))
+    assert overlap >= 0.8 * len(free_support)
+    assert len(guesses[0]) <= 1.2 * len(free_support)
+
+
+def test_radius_control_of_a_rotation_reuses_its_proxy_field_as_the_guess(monkeypatch):
+    """Under radius control the group solve's guess is the radius search's last scalar proxy field,
+    found in the cache: every scalar and group solve made is one the result counts."""
+    from lqh.core.fields import LocalizedField
+    calls = {"scalar": 0, "group": 0}
+    real_scalar, real_group = LocalizedField.solve, GroupSolver.solve
+
+    def scalar(self, *args, **kwargs):
+        calls["scalar"] += 1
+        return real_scalar(self, *args, **kwargs)
+
+    def group(self, *args, **kwargs):
+        calls["group"] += 1
+        return real_group(self, *args, **kwargs)
+    monkeypatch.setattr(LocalizedField, "solve", scalar)
+    monkeypatch.setattr(GroupSolver, "solve", group)
+    V, F = lqh.icosphere(4)
+    d = Deformer(V, F).set_handles([nearest(V, 0, 12)])
+    res = d.deform(rotations=[rotation_matrix([0, 0, 1], 0.5)], radius=0.3)
+    assert res.status == "solved" and calls["group"] >= 1 and calls["scalar"] >= 1
+    assert calls["scalar"] + calls["group"] == res.solves

@@ -232,6 +232,7 @@ class Deformer:
         self._free_key = None
         self._is_free = None
         self._phi_cache = None          # (key, values, lam) -> phi, for the modes whose field repeats
+        self._proxy_lam = None          # (group lam, the proxy field's lam) of the last rotation search
         self._canonical = False
         self._radius_guess, self._radius_tol = None, RADIUS_TOL    # this deform call's radius_guess, radius_tol
         self._trials = []               # the radius search's (lam per unit drag, extent) of this call
@@ -544,8 +545,14 @@ class Deformer:
             self._group = GroupSolver(self.E.Q, self.E.w)
         guess = None
         if self._group._warm is None or self._group._warm[0] != key:
-            norms = row_norms(Dh)
-            phi, _ = self._scalar("guess", norms, lam)           # support of the scalar field of the norms
+            # the support of the scalar field of the displacement lengths, in the group problem's
+            # units (lengths / scale at this lam): the radius search's proxy field, so that its
+            # last step is found in the cache
+            norms = row_norms(self.handle_displacements())
+            pmax = float(norms.max())
+            lam_s = (self._proxy_lam[1] if self._proxy_lam is not None and self._proxy_lam[0] == lam
+                     else lam * self.scale / pmax)
+            phi, _, _ = self._phi("proxy", norms / pmax, lam_s)
             guess = np.flatnonzero(phi)
         self._group.should_stop = self.should_stop
         out = self._group.solve(C, P, lam, is_free, tol=self.tol, guess=guess, key=key, canonical=self._canonical)
@@ -637,6 +644,7 @@ class Deformer:
             s0 = lam_for_radius(self.E, H[0], 1.0, max(R - r_h, 0.25 * R))
             (_, sp_, _, _), n_proxy = self._search(proxy_solve, s0, R, r_h, k)
             s = sp_ * pmax / self.scale
+            self._proxy_lam = (s, sp_)
         (err, s, U, parts), total = self._search(
             lambda sv: self._solve(mode, sv * factor, lam_scalar=sv if scalar else None), s, R, r_h, k,
             trials=self._trials, per=p_law)

@@ -54,6 +54,7 @@ from lqh.core.energy import floor_gamma
 from lqh.solvers.kernels import K
 from lqh.solvers.base import SymbolicCholesky, factor_spd, splu_spd
 from lqh.solvers.group_smooth import GroupLargeSettings, smooth_start
+from lqh.solvers.interior import grow
 from lqh.solvers._kernels_np import gather, positions
 from lqh.solvers.local import principal_submatrix, posmap
 
@@ -119,6 +120,20 @@ def group_kkt_residual(Q, w, lam, U, free):
 def group_objective(Q, w, lam, U):
     """``sum_k U_k^T Q U_k + lam sum_i w_i ||U_i||`` over the whole mesh."""
     return float(np.einsum("ij,ij->", U, Q @ U) + lam * np.dot(w, _row_norms(U)))
+
+
+def _span(P):
+    """An orthonormal basis ``(D, r)`` of the span of ``P``'s rows when its rank ``r`` is below ``D``
+    (singular values below 1e-12 of the largest count as zero), else None.
+
+    The problem is invariant under a rotation of the coordinates (``U -> U R``), so in a basis whose
+    first ``r`` axes span the handle displacements the other coordinates of the optimum are zero:
+    the solve needs only ``r`` columns (docs/method.md §5, "Group lasso")."""
+    if P.size == 0 or P.shape[1] < 2:
+        return None
+    _, sv, Vt = np.linalg.svd(P, full_matrices=False)
+    r = int(np.count_nonzero(sv > 1e-12 * sv[0])) if sv[0] > 0 else 0
+    return Vt[:r].T.copy() if 0 < r < P.shape[1] else None
 
 
 def _hessian(QSS, c, Nrm):
@@ -192,12 +207,8 @@ class GroupSolver:
 
     # -- neighbourhoods -------------------------------------------------
     def _neighbours(self, idx):
-        Q = self.Q
-        if len(idx) == 0:
-            return np.zeros(0, dtype=np.int64)
-        starts, ends = Q.indptr[idx], Q.indptr[idx + 1]
-        cols = np.concatenate([Q.indices[a:b] for a, b in zip(starts, ends)])
-        return np.unique(cols)
+        # idx and one ring of Q's pattern (which holds the diagonal), sorted
+        return K.dilate(self.Q.indptr, self.Q.indices, np.unique(idx).astype(np.int64), 1, self._pm)
 
     def solve(self, C, P, lam, is_free, tol=1e-6, guess=None, key=None, canonical=False):
         """Solve with ``U[C] = P``; ``is_free`` (n,) bool marks the unknowns.
@@ -236,54 +247,30 @@ class GroupSolver:
         P = np.asarray(P, dtype=np.float64)
         D = P.shape[1]
         lam = float(lam)
+        # the problem in the span of the handle displacements (a rotation about one axis: a plane)
+        basis = _span(P)
+        P_full, P = P, (P if basis is None else P @ basis)
         if self._warm is not None and self._warm[0] == key and self._warm[2].shape[1] == D:
             S, X = self._warm[1], self._warm[2].copy()
+            X = X if basis is None else X @ basis
         else:
             S = np.zeros(0, dtype=np.int64) if guess is None else np.asarray(guess, dtype=np.int64)
             S = np.unique(S[is_free[S]])
             X = None
         iters = facts = 0
-        outer = 0
         message = ""
-        loose = self.loose_tol > tol
-        if self.large is not None and len(S) >= (self.large.min_guess if X is None else self.large.warm_min):
+        if self.large is not None and len(S) >= self.large.min_guess:
             # a large region: start from the smoothed problem on a window (lqh.solvers.group_smooth),
-            # warm from the last optimum when there is one
+            # from the last optimum when there is one
             S, X, it, fa = self._smooth_start(S, C, P, lam, is_free, X)
             iters += it
             facts += fa
-        while True:
-            outer += 1
-            if X is None:                       # cold: unregularised values on the guess
-                X = self._unregularised(S, C, P)
-                facts += 1
-            # Minimise loosely while vertices may still enter (their test needs no exact
-            # optimum on S), then to tol, then test again
-            X, S, it, fa = self._minimise_on(S, X, C, P, lam, self.loose_tol if loose else tol)
-            iters += it
-            facts += fa
-            # zero-set check on the neighbourhood of S and C
-            T = np.concatenate([S, C])
-            N = self._neighbours(T)
-            N = N[is_free[N]]
-            G = 2.0 * (Q[N][:, T] @ np.vstack([X, P]))
-            inS = np.isin(N, S, assume_unique=True)
-            lwN = lam * self.w[N]
-            gn = _row_norms(G)
-            enter = ~inS & (gn > lwN * (1.0 + 0.1 * tol))
-            if iters >= self.max_newton:
-                break
-            if not enter.any():
-                if loose:
-                    loose = False
-                    continue
-                break
-            loose = self.loose_tol > tol
-            new = N[enter]
-            step = -((gn[enter] - lwN[enter]) / (2.0 * self._diag[new]) / gn[enter])[:, None] * G[enter]
-            order = np.argsort(np.concatenate([S, new]))
-            S = np.concatenate([S, new])[order]
-            X = np.vstack([X, step])[order]
+        if X is None:                           # cold: unregularised values on the guess
+            X = self._unregularised(S, C, P)
+            facts += 1
+        S, X, it, fa = self._working_set(S, X, C, P, lam, is_free, tol, self.max_newton - iters)
+        iters += it
+        facts += fa
         if canonical and len(S):
             # converge to the floating-point floor, round to 9 digits (paths that differ in the last bits
             # round alike), and converge again with fresh factorisations: a path-independent result
@@ -293,8 +280,9 @@ class GroupSolver:
             X, S, it2, fa2 = self._minimise_on(S, X0, C, P, lam, 1e-14, reuse=False)
             iters += it + it2
             facts += fa + fa2
+        X = X if basis is None else X @ basis.T
         U = np.zeros((n, D))
-        U[C] = P
+        U[C] = P_full
         U[S] = X
         kkt, floor, beyond = self._certificate(U, S, C, lam, is_free)
         self._warm = (key, S, X)
@@ -310,6 +298,43 @@ class GroupSolver:
                             factorizations=facts, status=status, message=message, floor=floor, beyond=beyond,
                             by_floor=kkt > tol and beyond <= tol)
 
+    def _working_set(self, S, X, C, P, lam, is_free, tol, budget):
+        """The working-set method from values ``X`` on ``S``: minimise on ``S``, let violating zero
+        vertices enter, repeat, until none enters after a minimisation to ``tol`` or ``budget`` Newton
+        steps have run. Returns ``(S, X, Newton steps, factorisations)``."""
+        Q = self.Q
+        iters = facts = 0
+        loose = self.loose_tol > tol
+        while True:
+            # Minimise loosely while vertices may still enter (their test needs no exact
+            # optimum on S), then to tol, then test again
+            X, S, it, fa = self._minimise_on(S, X, C, P, lam, self.loose_tol if loose else tol,
+                                             max_newton=budget - iters)
+            iters += it
+            facts += fa
+            # zero-set check on the neighbourhood of S and C
+            T = np.concatenate([S, C])
+            N = self._neighbours(T)
+            N = N[is_free[N]]
+            G = 2.0 * (Q[N][:, T] @ np.vstack([X, P]))
+            inS = np.isin(N, S, assume_unique=True)
+            lwN = lam * self.w[N]
+            gn = _row_norms(G)
+            enter = ~inS & (gn > lwN * (1.0 + 0.1 * tol))
+            if iters >= budget:
+                return S, X, iters, facts
+            if not enter.any():
+                if loose:
+                    loose = False
+                    continue
+                return S, X, iters, facts
+            loose = self.loose_tol > tol
+            new = N[enter]
+            step = -((gn[enter] - lwN[enter]) / (2.0 * self._diag[new]) / gn[enter])[:, None] * G[enter]
+            order = np.argsort(np.concatenate([S, new]))
+            S = np.concatenate([S, new])[order]
+            X = np.vstack([X, step])[order]
+
     def _smooth_start(self, S, C, P, lam, is_free, X=None):
         """``(S, X, Newton steps, factorisations)`` from :func:`lqh.solvers.group_smooth.smooth_start` on the
         guess ``S`` grown to ``window_size`` times its size, warm from values ``X`` on ``S`` when given;
@@ -318,13 +343,7 @@ class GroupSolver:
         scale = float(_row_norms(P).max()) if len(P) else 0.0
         if not scale > 0:                        # nothing moves: nothing to smooth
             return S, X, 0, 0
-        W = S
-        while len(W) < self.large.window_size * len(S):
-            grown = self._neighbours(W)
-            grown = grown[is_free[grown]]
-            if len(grown) == len(W):
-                break
-            W = grown
+        W = grow(self.Q, S, self.large.window_size * len(S), 0, self._pm, allowed=is_free)
         QWW, B = _blocks(self.Q, W, C, P, self._pm)
         X0 = None
         if X is not None:
@@ -365,14 +384,16 @@ class GroupSolver:
         QSS, B = _blocks(self.Q, S, C, P, self._pm)
         return splu_spd(QSS).solve(-B)
 
-    def _minimise_on(self, S, X, C, P, lam, tol, reuse=True):
-        """Damped Newton on ``S``, dropping vertices whose block optimum is zero.
+    def _minimise_on(self, S, X, C, P, lam, tol, reuse=True, max_newton=None):
+        """Damped Newton on ``S``, dropping vertices whose block optimum is zero, for at most
+        ``max_newton`` (default ``self.max_newton``) steps.
 
         A stall (the largest relative gradient not halved in :data:`STALL_STEPS`
         steps, or no descent) gets block steps (:meth:`_unstall`); a second one
         leaves the rows off stationarity to block steps for the rest of the run.
         """
         iters = facts = 0
+        max_newton = self.max_newton if max_newton is None else max_newton
         D = P.shape[1]
         blocks = None                            # (S, Q_SS, Q_SC P), kept while S stays
         hist = []                                # the largest relative gradient after each Newton step
@@ -399,7 +420,7 @@ class GroupSolver:
             grad = 2.0 * QX + (lw / nx)[:, None] * X
             rows = _row_norms(grad) / lw
             grel = float(rows.max())
-            if grel <= 0.5 * tol or iters >= self.max_newton:
+            if grel <= 0.5 * tol or iters >= max_newton:
                 break
             # at the rounding floor (docs/method.md §3): further steps only move the rounding
             floor = self._gamma[S] * _row_norms(2.0 * (blocks[3] @ np.abs(X) + blocks[4])) / lw

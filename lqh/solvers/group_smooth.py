@@ -48,12 +48,21 @@ __all__ = ["GroupLargeSettings", "SmoothStart", "smooth_start", "SETTINGS"]
 class GroupLargeSettings:
     """Knobs of the smoothed start (all deterministic counts and ratios), with their defaults.
 
-    min_guess : a cold group solve whose guess has at least this many
-        vertices starts from the smoothed problem; below it the working-set
-        method from the guess is as fast.
+    min_guess : a group solve starts from the smoothed problem when its guess
+        (cold) or the last optimum's support (warm) has at least this many
+        vertices; below it the working-set method alone is as fast. A warm
+        solve runs the same continuation, from the last optimum instead of
+        zero. On the horse that cost a half to a fifth of the working-set
+        method's Newton steps from the last optimum, at fixed lam (the support
+        grows) and after a change of lam, and less than a continuation started
+        at a small eps, where the change is still to be made across the
+        non-smooth rim. Only under radius control at 2.5k vertices did the
+        working-set method win (6-7 Newton steps against 15-17): lam there
+        follows the drag, so the support stays (README, "Large rotation regions").
     window_size : the window is the guess grown by rings of ``Q``'s pattern to
         this many times its size (the guess, the support of the scalar field
-        of the handle displacements' norms, falls 5-10% short of the support).
+        of the handle displacements' norms, misses the support by 5-20%, short
+        or over).
     eps_start, eps_factor, eps_stop : the continuation, relative to the
         largest handle displacement norm.
     stage_tol : a stage ends when every row's gradient is below this share of
@@ -63,17 +72,9 @@ class GroupLargeSettings:
     cg_rtol : relative residual of the conjugate-gradient Newton solves.
     tangent_rtol : the same for the predictor's tangent solve.
     support_ratio : rows with ``||x_i|| > support_ratio * eps`` are the support.
-    warm_min : a warm group solve (from the last optimum) whose last support has
-        at least this many vertices goes through the smoothed problem too, from
-        that optimum: on the horse, a 15.8k-vertex rotation turned 2 degrees
-        further grew its support to 17.4k in 119 Newton steps from the last
-        optimum, 49 this way. Below it, a drag step's few Newton steps from the
-        last optimum cost less than the continuation's stages.
-    warm_eps : where that continuation starts: the last optimum is close to
-        the new smoothed solution wherever its rows are not faint.
     """
 
-    min_guess: int = 2000
+    min_guess: int = 1000
     window_size: float = 1.4
     eps_start: float = 1e-2
     eps_factor: float = 0.3
@@ -84,8 +85,6 @@ class GroupLargeSettings:
     cg_rtol: float = 0.1
     tangent_rtol: float = 1e-2
     support_ratio: float = 10.0
-    warm_min: int = 8000
-    warm_eps: float = 1e-5
 
 
 SETTINGS = GroupLargeSettings()
@@ -192,14 +191,14 @@ def smooth_start(QWW, B, lw, scale, settings=None, X0=None):
     ``QWW`` (k, k) CSR, the window's block of ``Q``; ``B`` (k, D) ``Q_WC P``;
     ``lw`` (k,) ``lam w``; ``scale`` the largest handle displacement norm;
     ``X0`` (k, D), optional: a warm start (the last optimum on the window),
-    from which the continuation starts at ``warm_eps``.
+    from which the continuation starts (at ``eps_start``, as a cold one).
     Returns a :class:`SmoothStart`; raises ``ArithmeticError`` when a
     factorisation fails (the caller then starts the usual way).
     """
     st = SETTINGS if settings is None else settings
     prob = _Smoothed(QWW, B, lw)
     X = np.zeros(B.shape) if X0 is None else np.array(X0, dtype=np.float64)
-    eps = (st.eps_start if X0 is None else max(st.warm_eps, st.eps_stop)) * scale
+    eps = st.eps_start * scale
     newton = 0
     while True:
         last = eps <= st.eps_stop * scale * (1.0 + 1e-9)

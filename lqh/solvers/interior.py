@@ -451,9 +451,10 @@ def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None, max_it
     return res
 
 
-def _grow(L, seeds, size, min_rings, pm):
+def grow(L, seeds, size, min_rings, pm, allowed=None):
     """``seeds`` grown ring by ring along ``L``'s pattern (mesh edges) until it has ``size`` vertices
-    (or the component ends), and by at least ``min_rings`` rings."""
+    (or the component ends), and by at least ``min_rings`` rings; sorted. Each ring costs what its
+    front does. ``allowed`` (bool mask), optional: only those vertices join."""
     front = np.unique(seeds).astype(np.int64)
     inside = np.zeros(L.shape[0], dtype=bool)         # a mask, not sorted merges: one pass per ring
     inside[front] = True
@@ -461,6 +462,8 @@ def _grow(L, seeds, size, min_rings, pm):
     while front.size and (count < size or rings < min_rings):
         nb = K.dilate(L.indptr, L.indices, front, 1, pm)
         front = nb[~inside[nb]]
+        if allowed is not None:
+            front = front[allowed[front]]
         inside[front] = True
         count += len(front)
         rings += 1
@@ -490,7 +493,7 @@ def solve_cold(prob, guess, is_free, pm, nzC, settings=None, should_stop=None, p
         target = st.window_size * len(seeds)
     carry = None            # (free vertices, checkpoint) of the last window
     for k in range(st.regrow + 1):
-        W = _grow(L, seeds, target, st.margin, pm)
+        W = grow(L, seeds, target, st.margin, pm)
         Wf = W[is_free[W]]
         win = _Window(prob, W, is_free, pm)
         fpos = _positions(W, Wf)
