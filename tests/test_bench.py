@@ -201,8 +201,45 @@ def test_large_bench_rows_and_table():
     assert len(text.splitlines()) >= 4
 
 
-def test_large_bench_missing_mesh_exits_2(capsys):
+def test_rotation_bench_rows_and_table():
+    """``lqh bench --large --rotate`` machinery on a small mesh and small targets (structure, never
+    timings): the rotation is certified, moves about the target's region, and the ratios are the
+    columns' quotients."""
+    from lqh.bench import rotate
+    from lqh.deform.deformer import Deformer, rotation_matrix
+    V, F = lqh.icosphere(4)
+    out = rotate.run_rotations([("ico-4", lambda: (V, F))], targets=(300, 800, 5000), progress=None)
+    rows = out["rows"]
+    assert [r["target_support"] for r in rows] == [300, 800]          # 5000 > 70% of 2,562 vertices
+    H = rotate.handle_patch(V)
+    assert rows[0]["handles"] == len(H) == len(V) // 50
+    for r in rows:
+        assert abs(r["support"] - r["target_support"]) <= 0.5 * r["target_support"]
+        assert r["status"] == "solved" and r["warm_status"] == ["solved", "solved"]
+        assert r["kkt"] <= 1e-6 and r["newton"] >= 1
+        assert r["ratio_lower_bound"] == pytest.approx(r["cold_s"] / r["lower_bound_s"])
+        assert r["ratio_warm_step_cold"] == pytest.approx(r["warm_step_s"] / r["cold_s"])
+        # the row is the rotation it says: the same deform from scratch moves the same vertices
+        d = Deformer(V, F).set_handles([H])
+        again = d.deform(lam=r["lam"], rotations=[rotation_matrix([0, 0, 1], np.deg2rad(rotate.ANGLE))])
+        assert again.support.size == r["support"]
+    text = rotate.format_rotations(out)
+    header = text.splitlines()[0]
+    for col in ("support", "cold", "warm +2deg", "warm lam+10%", "lower bd", "cold/LB", "newton"):
+        assert col in header
+    assert len(text.splitlines()) >= 4
+
+
+def test_rotate_without_large_is_a_one_line_error(capsys):
     from lqh.cli.main import main
-    assert main(["bench", "--large", "/nonexistent.obj"]) == 2
+    assert main(["bench", "--rotate"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--large" in err
+
+
+@pytest.mark.parametrize("extra", [[], ["--rotate"]])
+def test_large_bench_missing_mesh_exits_2(extra, capsys):
+    from lqh.cli.main import main
+    assert main(["bench", "--large", *extra, "/nonexistent.obj"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "nonexistent" in err

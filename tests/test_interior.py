@@ -82,28 +82,67 @@ def test_boundaries_and_several_components(forced):
     assert np.any(res.u[:len(V1)] != 0) and np.any(res.u[len(V1):] != 0)
 
 
-def test_a_window_too_small_is_regrown(forced, monkeypatch):
-    """A guess far too small (window 1.1x of it): the support reaches the window's edge, the
-    window grows around it, and the field still matches the reference."""
-    monkeypatch.setattr(interior.SETTINGS, "window_size", 1.0)
-    monkeypatch.setattr(interior.SETTINGS, "margin", 1)
-    V, F = icosphere(4)
-    field = LocalizedField(V, F)
-    lam = _lam(field, 0, 1.0, 0.2)
-    backend = field.backend("local")
-    monkeypatch.setattr(backend, "guess_shrink", 0.3)
+def _spy_starts(monkeypatch):
+    """A list that gets each interior-point run's ``start`` (None: Mehrotra's point)."""
     starts = []
     real_ipm = interior.interior_point
 
     def spy(*args, **kwargs):
         starts.append(kwargs.get("start"))
         return real_ipm(*args, **kwargs)
-
     monkeypatch.setattr(interior, "interior_point", spy)
+    return starts
+
+
+def _too_small(monkeypatch):
+    """A field whose guess is far too small (window 1.0x of it): the support reaches the window's edge."""
+    monkeypatch.setattr(interior.SETTINGS, "window_size", 1.0)
+    monkeypatch.setattr(interior.SETTINGS, "margin", 1)
+    V, F = icosphere(4)
+    field = LocalizedField(V, F)
+    lam = _lam(field, 0, 1.0, 0.2)
+    monkeypatch.setattr(field.backend("local"), "guess_shrink", 0.3)
+    return field, lam
+
+
+@pytest.mark.parametrize("carry_growth", [0.0, np.inf])
+def test_a_window_too_small_is_regrown(carry_growth, forced, monkeypatch):
+    """The window grows around the support and the field still matches the reference. A grown window
+    goes on from the last one's checkpoint only when the edge polish added at most ``carry_growth`` of
+    new vertices: never at 0, always at inf."""
+    field, lam = _too_small(monkeypatch)
+    monkeypatch.setattr(interior.SETTINGS, "carry_growth", carry_growth)
+    starts = _spy_starts(monkeypatch)
     _check(field, [0], [1.0], lam, forced)
     assert len(forced[-1].windows) > 1
-    # the first window starts at Mehrotra's point, every grown one from the last window's checkpoint
-    assert starts[0] is None and all(s is not None for s in starts[1:len(forced[-1].windows)])
+    assert starts[0] is None
+    if carry_growth == 0:
+        assert all(s is None for s in starts)
+    else:
+        assert starts[1] is not None
+
+
+def test_a_carried_start_that_does_not_converge_starts_afresh(forced, monkeypatch):
+    """A grown window's carried run that does not converge within its budget (forced: two iterations)
+    is followed by a fresh one on the same window, and the field still matches the reference."""
+    field, lam = _too_small(monkeypatch)
+    monkeypatch.setattr(interior.SETTINGS, "carry_growth", np.inf)
+    runs = []
+    real_ipm = interior.interior_point
+
+    def short(Qw, q, lw, max_iter, *args, **kwargs):
+        carried = kwargs.get("start") is not None
+        run = real_ipm(Qw, q, lw, 2 if carried else max_iter, *args, **kwargs)
+        runs.append((Qw.shape[0], carried, run.converged))
+        return run
+
+    monkeypatch.setattr(interior, "interior_point", short)
+    _check(field, [0], [1.0], lam, forced)
+    carried = [i for i, r in enumerate(runs) if r[1]]
+    assert carried
+    for i in carried:
+        assert not runs[i][2]
+        assert runs[i + 1][0] == runs[i][0] and not runs[i + 1][1] and runs[i + 1][2]
 
 
 def test_an_iterate_carried_to_a_larger_window_keeps_its_values_and_centres_the_new_vertices():
@@ -422,3 +461,28 @@ def test_a_region_of_most_of_a_refined_scan_is_certified():
     assert res.status == "solved" and len(res.support) > 0.99 * len(V), res.message
     prob = field.problem([h], [1.0], 111.0)
     assert kkt_certificate(prob.Q, prob.w, prob.lam, res.u, prob.free).certifies(prob.tol)
+
+
+def test_a_deeply_cut_window_of_a_rotated_patch_starts_its_grown_window_afresh(monkeypatch):
+    """The scalar field of a rotated patch's displacement lengths (values from 0.015 to 1 on 50
+    vertices of icosphere(5)): its first window cuts the 7.6k-vertex support deeply (the edge polish
+    adds 6% of new vertices), so the grown window starts from Mehrotra's point. Certified in 41
+    factorisations; carried from the checkpoint anyway (``carry_growth`` inf) the grown window's
+    interior point does not converge, restarts, and the solve takes 59 (85 without that restart)."""
+    from lqh.bench.rotate import handle_patch
+    from lqh.deform.deformer import rotation_matrix
+    from lqh.core.energy import kkt_certificate
+    V, F = icosphere(5)
+    H = handle_patch(V, 50)
+    c = V[H].mean(axis=0)
+    p = np.linalg.norm((V[H] - c) @ (rotation_matrix([0, 0, 1], 0.2) - np.eye(3)).T, axis=1)
+    p /= p.max()
+    assert p.min() < 0.1
+    starts = _spy_starts(monkeypatch)
+    field = LocalizedField(V, F)
+    res = field.solve(H, p, 4.64e3)
+    assert res.status == "solved" and res.support.size > 7000
+    assert len(starts) == 2 and starts[1] is None
+    assert res.factorizations <= 50
+    prob = field.problem(H, p, 4.64e3)
+    assert kkt_certificate(prob.Q, prob.w, prob.lam, res.u, prob.free).certifies(1e-6)

@@ -43,7 +43,7 @@ GENERATED_LEVEL = 7
 #: calibration solves per target (each is a cold solve of about the target's size)
 CALIBRATION_STEPS = 6
 
-__all__ = ["TARGETS", "run_large", "format_large", "default_large_workloads"]
+__all__ = ["TARGETS", "run_large", "format_large", "format_table", "default_large_workloads", "run_command"]
 
 
 def default_large_workloads(meshes=(), names=()):
@@ -163,6 +163,12 @@ def format_large(result):
                      fmt_ms(r["lower_bound_cholmod_s"]), fmt_ratio(r["ratio_lower_bound"]),
                      fmt_ratio(r["ratio_lower_bound_cholmod"]), fmt_ratio(r["ratio_warm_lam_cold"]),
                      str(r["iterations"]), str(r["factorizations"])])
+    return format_table(cols, body, result)
+
+
+def format_table(cols, body, result):
+    """An aligned table of ``body`` (rows of cells) under ``cols``, then ``result``'s notes and each
+    row's own: the layout of the ``--large`` tables."""
     widths = [max(len(c), *(len(b[i]) for b in body)) if body else len(c) for i, c in enumerate(cols)]
 
     def line(cells):
@@ -177,15 +183,18 @@ def format_large(result):
     return "\n".join(out)
 
 
-def cmd_large(args):
-    """``lqh bench --large [MESH ...]``: read the meshes first (a bad file fails before any work)."""
+def run_command(args, run, fmt):
+    """A ``--large`` benchmark command: read the meshes first (a bad file fails before any work), run
+    ``run(workloads)``, print the JSON or ``fmt``'s table."""
     import json
     from lqh.core.mesh import read_mesh
     meshes = [read_mesh(p) for p in args.meshes]
-    result = run_large(default_large_workloads(meshes, list(args.meshes)))
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(format_large(result))
+    result = run(default_large_workloads(meshes, list(args.meshes)))
+    print(json.dumps(result) if args.json else fmt(result))
     return 0
+
+
+def cmd_large(args):
+    """``lqh bench --large [MESH ...]``."""
+    return run_command(args, run_large, format_large)
 

@@ -179,18 +179,20 @@ def pick_handle(V):
 def calibrate_lam(E, field_, handle, p, target, max_steps=12):
     """lam giving a support of ``target`` (+-20%) vertices: scaling law, then secant/bisection on log lam.
 
-    The support size decreases monotonically in lam. Returns
-    ``(lam, support size, steps, lam from the scaling law, within tolerance)``.
+    ``handle`` and ``p``: one vertex and its value, or arrays of them. The support size decreases
+    monotonically in lam. Returns ``(lam, support size, steps, lam from the scaling law, within tolerance)``.
     """
+    handles = [int(h) for h in np.atleast_1d(handle)]
+    values = [float(v) for v in np.broadcast_to(np.asarray(p, dtype=np.float64), (len(handles),))]
     frac = min(1.0, target / E.n)
     radius = math.sqrt(frac * E.area / math.pi)
-    lam0 = lam_for_radius(E, handle, p, radius)
+    lam0 = lam_for_radius(E, handles[0], max(abs(v) for v in values), radius)
     slope_law = 0.5 if E.energy == "biharmonic" else 1.0    # support ~ area ~ lam^(-slope)
     lo = hi = None                                          # log lam with support > / < target
     pts = []
     x = math.log(lam0)
     for _ in range(max_steps):
-        res = field_.solve([handle], [p], math.exp(x))
+        res = field_.solve(handles, values, math.exp(x))
         s = int(res.support.size)
         pts.append((x, s))
         if abs(s - target) <= TOLERANCE * target:

@@ -126,14 +126,22 @@ def _add_bench(sub):
                    help="instead: large influence regions (supports of ~1k, 5k, 20k, 50k, 100k vertices) on a "
                         "163,842-vertex icosphere and the given meshes: cold, warm after lam +10%% and p +5%%, "
                         "the lower bound")
+    p.add_argument("--rotate", action="store_true",
+                   help="with --large: rotations of a 200-vertex handle instead (the group solver; supports of "
+                        "~1k to 50k): cold, warm after +2 degrees and after lam +10%%, the lower bound")
 
     def cmd_bench(args):
         if args.deform:
             from lqh.bench.deform import main as deform_main
             return deform_main(list(args.meshes) + (["--json"] if args.json else []))
+        if args.large and args.rotate:
+            from lqh.bench.rotate import cmd_rotate
+            return cmd_rotate(args)
         if args.large:
             from lqh.bench.large import cmd_large
             return cmd_large(args)
+        if args.rotate:
+            raise InputError("--rotate goes with --large (lqh bench --large --rotate)")
         from lqh.bench.solver import cmd_bench as run
         return run(args)
 

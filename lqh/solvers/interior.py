@@ -30,10 +30,13 @@ has a method whose cost is a fixed, small number of factorisations:
 4. If the interior point's support reaches the window's last ring (the
    window may have cut it), the polish gets ``edge_polish`` steps; if that
    does not certify, the window is grown around where the polish got to and
-   step 2 repeats, at most ``regrow`` times. The grown window's interior
+   step 2 repeats, at most ``regrow`` times. Where the window cut the
+   support by a ring or two (``carry_growth``), the grown window's interior
    point goes on from the last one's iterate at a moderate gap (its
    ``checkpoint``, the new vertices started at zero and centred), not from
-   a fresh start: about half the iterations.
+   a fresh start: about half the iterations. After a deeper cut, or when
+   that run does not converge within the last window's iteration count, it
+   starts afresh.
 
 If the polish does not converge, the local solver's active-set method goes
 on from where it got to.
@@ -107,6 +110,16 @@ class LargeRegionSettings:
         orthant) do not take the new vertices well: on a face scan at a 5.6k
         support, from gaps of 4e-4 / 3e-6 / 5e-8 / 5e-11 the grown window took
         12 / 14 / 33 / 60 iterations, against 23 from Mehrotra's start.
+    carry_growth : the grown window goes on from that checkpoint only when
+        the edge polish added at most this share of new vertices to the
+        interior point's support (the last window cut it by a ring or two).
+        Where the cut was deeper, the checkpoint is far from the grown window's
+        central path: with 2.7-10% new vertices (a 100-vertex patch rotated on
+        icosphere(6), 4k-34k supports) the carried run did not converge within
+        the last window's iteration count, while at 1.0-1.6% (the face scan
+        at 23k and 57k) it took 19 iterations against 26-29 from Mehrotra's
+        start. A carried run that has not converged within the last window's
+        iteration count starts afresh.
     edge_polish : polish steps tried on a support that reached its window's
         edge before the window is grown.
     """
@@ -124,6 +137,7 @@ class LargeRegionSettings:
     full_steps: int = 8
     regrow: int = 3
     checkpoint_mu: float = 1e-3
+    carry_growth: float = 0.02
     edge_polish: int = 4
 
 
@@ -207,12 +221,14 @@ class Iterate:
 
 class IPMRun:
     """What :func:`interior_point` ended with: ``signs`` (k,) in {-1, 0, 1}, ``iterations``,
-    ``factorizations`` and ``checkpoint`` (the first :class:`Iterate` whose ``mu`` fell to
-    ``checkpoint_mu`` of the largest ``lw``, or None)."""
+    ``factorizations``, ``checkpoint`` (the first :class:`Iterate` whose ``mu`` fell to
+    ``checkpoint_mu`` of the largest ``lw``, or None) and ``converged`` (its stop test held
+    within the iteration budget)."""
 
-    def __init__(self, signs, iterations, factorizations, checkpoint):
+    def __init__(self, signs, iterations, factorizations, checkpoint, converged=True):
         self.signs, self.iterations, self.factorizations = signs, iterations, factorizations
         self.checkpoint = checkpoint
+        self.converged = converged
 
 
 def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None, start=None, checkpoint_mu=None):
@@ -259,6 +275,7 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None, start=None
     it = 0
     nfact = 1
     checkpoint = None
+    converged = False
     pattern = np.zeros(k, dtype=np.int8)
 
     def step_to_bound(x, dx):
@@ -277,6 +294,7 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None, start=None
         stable = stable + 1 if last is not None and np.array_equal(pattern, last) else 0
         last = pattern
         if mu < 1e-12 * scale or (stable >= 2 and mu < 1e-8 * scale):
+            converged = True
             break
         Da, Db = za / a, zb / b
         Dab = Da + Db
@@ -307,7 +325,7 @@ def interior_point(Qw, q, lw, max_iter, should_stop=None, trace=None, start=None
         a, b, za, zb = a + al * da, b + al * db, za + al * dza, zb + al * dzb
         if trace is not None:
             trace.append((mu / scale, al, int(np.count_nonzero(pattern))))
-    return IPMRun(pattern.astype(np.float64), it, nfact, checkpoint)
+    return IPMRun(pattern.astype(np.float64), it, nfact, checkpoint, converged)
 
 
 #: How far apart the two ratios of a vertex whose bounds are both off must be for its sign to be
@@ -491,23 +509,30 @@ def solve_cold(prob, guess, is_free, pm, nzC, settings=None, should_stop=None, p
     else:
         seeds = np.union1d(np.asarray(guess, dtype=np.int64), nzC).astype(np.int64)
         target = st.window_size * len(seeds)
-    carry = None            # (free vertices, checkpoint) of the last window
+    carry = None            # (free vertices, checkpoint, iterations) of the last window's interior point
     for k in range(st.regrow + 1):
         W = grow(L, seeds, target, st.margin, pm)
         Wf = W[is_free[W]]
         win = _Window(prob, W, is_free, pm)
         fpos = _positions(W, Wf)
         Qff = win.Q[fpos][:, fpos]
-        # a grown window's interior point goes on from the last window's checkpoint
-        run = interior_point(Qff, 2.0 * win.qc[fpos], win.lw[fpos], st.ipm_iter, should_stop,
-                             start=None if carry is None else carry[1].on(carry[0], Wf, win.lw[fpos]),
-                             checkpoint_mu=st.checkpoint_mu)
-        res.ipm_iterations += run.iterations
-        res.nfact += run.factorizations
+        args = (Qff, 2.0 * win.qc[fpos], win.lw[fpos])
+        run = None
+        if carry is not None:
+            # a grown window's interior point goes on from the last window's checkpoint, for at most
+            # as many iterations as the last window's took; one that has not converged by then (the
+            # checkpoint was far from this window's central path) starts afresh
+            run = interior_point(*args, min(st.ipm_iter, carry[2]), should_stop,
+                                 start=carry[1].on(carry[0], Wf, win.lw[fpos]), checkpoint_mu=st.checkpoint_mu)
+            res.ipm_iterations += run.iterations
+            res.nfact += run.factorizations
+        if run is None or not run.converged:
+            run = interior_point(*args, st.ipm_iter, should_stop, checkpoint_mu=st.checkpoint_mu)
+            res.ipm_iterations += run.iterations
+            res.nfact += run.factorizations
         res.windows.append(len(Wf))
         nz = run.signs != 0
         S, s = Wf[nz], run.signs[nz]
-        carry = None if run.checkpoint is None else (Wf, run.checkpoint)
         # A window that cut the support shows it: the support reaches the window's last ring of mesh
         # edges. The polish may still settle a support cut by a ring or two in a few steps (each one
         # support-sized factorisation), so it tries `edge_polish` steps first; the window then grows
@@ -518,6 +543,8 @@ def solve_cold(prob, guess, is_free, pm, nzC, settings=None, should_stop=None, p
                max_iter=st.polish_iter if last else st.edge_polish)
         if last or res.status == "solved":
             break
+        shallow = np.setdiff1d(res.S, S).size <= st.carry_growth * max(len(S), 1)
+        carry = (Wf, run.checkpoint, run.iterations) if run.checkpoint is not None and shallow else None
         seeds = np.union1d(res.S, nzC).astype(np.int64)
         target = st.regrow_size * len(seeds)
     res.it = res.ipm_iterations + res.polish_iterations
