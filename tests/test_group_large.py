@@ -25,7 +25,7 @@ def rotated(V, F, lam, method, handle=0, k=12, energy="biharmonic"):
     d = Deformer(V, F, energy=energy).set_handles([nearest(V, handle, k)])
     d._group = GroupSolver(d.E.Q, d.E.w)
     if method == "smoothed":
-        d._group.large, d._group.block_min = GroupLargeSettings(min_guess=1), 1
+        d._group.large, d._group.block_min = GroupLargeSettings(min_guess=1, warm_min=1), 1
     else:
         d._group.large, d._group.block_min = None, 10 ** 9
     res = d.deform(rotations=[rotation_matrix([0, 0, 1], 0.5)], lam=lam)
@@ -68,7 +68,7 @@ def test_the_smoothed_start_reaches_the_optimum_clarabel_finds(energy, lam, monk
 
 def test_a_warm_solve_through_the_smoothed_problem_reaches_the_optimum(monkeypatch):
     """The rotation turned further with the same deformer: a warm solve from the last optimum through the
-    smoothed problem (min_guess forced to 1), certified, with Clarabel's objective."""
+    smoothed problem (warm_min forced to 1), certified, with Clarabel's objective."""
     starts = []
     real = group_module.smooth_start
 

@@ -259,7 +259,7 @@ class GroupSolver:
             X = None
         iters = facts = 0
         message = ""
-        if self.large is not None and len(S) >= self.large.min_guess:
+        if self.large is not None and len(S) >= (self.large.min_guess if X is None else self.large.warm_min):
             # a large region: start from the smoothed problem on a window (lqh.solvers.group_smooth),
             # from the last optimum when there is one
             S, X, it, fa = self._smooth_start(S, C, P, lam, is_free, X)

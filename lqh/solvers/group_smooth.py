@@ -48,17 +48,23 @@ __all__ = ["GroupLargeSettings", "SmoothStart", "smooth_start", "SETTINGS"]
 class GroupLargeSettings:
     """Knobs of the smoothed start (all deterministic counts and ratios), with their defaults.
 
-    min_guess : a group solve starts from the smoothed problem when its guess
-        (cold) or the last optimum's support (warm) has at least this many
-        vertices; below it the working-set method alone is as fast. A warm
-        solve runs the same continuation, from the last optimum instead of
-        zero. On the horse that cost a half to a fifth of the working-set
-        method's Newton steps from the last optimum, at fixed lam (the support
-        grows) and after a change of lam, and less than a continuation started
-        at a small eps, where the change is still to be made across the
-        non-smooth rim. Only under radius control at 2.5k vertices did the
-        working-set method win (6-7 Newton steps against 15-17): lam there
-        follows the drag, so the support stays (README, "Large rotation regions").
+    min_guess : a cold group solve whose guess has at least this many
+        vertices starts from the smoothed problem; below it the working-set
+        method from the guess is as fast (horse rotations: the working-set
+        method took 22 Newton steps against the smoothed start's 35 at a guess
+        of 0.9k vertices, and 38 against 19 at 1.3k).
+    warm_min : a warm group solve whose last support has at least this many
+        vertices runs the same continuation from the last optimum instead of
+        zero. There the working-set method from the last optimum must move the
+        rim across the non-smooth norm: on the horse, turned 2 degrees further
+        at a fixed lam, 0.7k-4.4k supports took it 31-86 Newton steps against
+        10-20; from 500 vertices down it wins (12 steps against 37 at 508). A continuation
+        started at a small eps costs more than one from ``eps_start``: the
+        change of the handles or of lam is then still to be made across the
+        rim (README, "Large rotation regions"). Only under radius control at
+        2.5k vertices, where lam follows the drag so that the support stays,
+        did the working-set method from the last optimum win (6-7 Newton steps
+        against 15-17).
     window_size : the window is the guess grown by rings of ``Q``'s pattern to
         this many times its size (the guess, the support of the scalar field
         of the handle displacements' norms, misses the support by 5-20%, short
@@ -75,6 +81,7 @@ class GroupLargeSettings:
     """
 
     min_guess: int = 1000
+    warm_min: int = 600
     window_size: float = 1.4
     eps_start: float = 1e-2
     eps_factor: float = 0.3
