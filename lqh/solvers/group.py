@@ -64,6 +64,9 @@ __all__ = ["GroupOutcome", "GroupSolver", "group_floor", "group_kkt_residual", "
 SMALL_ROW_VIOLATION = 1e-2
 #: Newton steps without halving the largest relative gradient before block steps break a stall.
 STALL_STEPS = 8
+#: ... or without lowering it by 1% (a factor FLAT) over FLAT_STEPS steps: a rotation of a 22.7k-vertex
+#: region on icosphere(7) sat at 3.17e-3 for six direct steps before the halving test saw it
+FLAT, FLAT_STEPS = 0.99, 3
 #: The smoothed start's settings (:class:`lqh.solvers.group_smooth.GroupLargeSettings`).
 LARGE = GroupLargeSettings()
 #: Working sets of at least this many vertices take direct Newton steps (GroupSolver.block_min).
@@ -389,7 +392,7 @@ class GroupSolver:
         ``max_newton`` (default ``self.max_newton``) steps.
 
         A stall (the largest relative gradient not halved in :data:`STALL_STEPS`
-        steps, or no descent) gets block steps (:meth:`_unstall`); a second one
+        steps, or flat over :data:`FLAT_STEPS`, or no descent) gets block steps (:meth:`_unstall`); a second one
         leaves the rows off stationarity to block steps for the rest of the run.
         """
         iters = facts = 0
@@ -427,7 +430,8 @@ class GroupSolver:
             if float((rows - floor).max()) <= 0.5 * tol:
                 break
             hist.append(grel)
-            if len(hist) > STALL_STEPS and grel > 0.5 * hist[-1 - STALL_STEPS]:
+            if (len(hist) > STALL_STEPS and grel > 0.5 * hist[-1 - STALL_STEPS]) or (
+                    len(hist) >= FLAT_STEPS and grel > FLAT * hist[-FLAT_STEPS]):
                 # Newton stalls: rim rows with tiny norms, coupled, go round a cycle the
                 # objective cannot see (a horse rotation with a 2.5k support did for 200 steps
                 # at KKT 2.0); block steps break it
