@@ -471,8 +471,9 @@ def polish(prob, S, s, is_free, pm, nzC, settings, res, should_stop=None, max_it
 
 def grow(L, seeds, size, min_rings, pm, allowed=None):
     """``seeds`` grown ring by ring along ``L``'s pattern (mesh edges) until it has ``size`` vertices
-    (or the component ends), and by at least ``min_rings`` rings; sorted. Each ring costs what its
-    front does. ``allowed`` (bool mask), optional: only those vertices join."""
+    (or the component ends), and by at least ``min_rings`` rings; sorted. Each ring visits its front
+    only (the mask and the result are one pass over the mesh). ``allowed`` (bool mask), optional:
+    only those vertices join."""
     front = np.unique(seeds).astype(np.int64)
     inside = np.zeros(L.shape[0], dtype=bool)         # a mask, not sorted merges: one pass per ring
     inside[front] = True
