@@ -36,6 +36,10 @@ def test_a_slow_solve_is_previewed_then_replaced_by_the_exact_field(worker):
     assert first.request.id == exact.request.id and not exact.preview
     assert exact.stats["status"] == "solved" and exact.stats["support_size"] > 5000
     np.testing.assert_allclose(first.U[0], [0.0, 0.05, 0.02], atol=1e-15)      # the handle moves exactly
+    # coloured like the exact field: its inside and rim are there (without them it showed all grey)
+    moved = np.flatnonzero(first.magnitude)
+    assert first.inside is not None and np.isin(moved, first.inside).all()
+    assert first.boundary is not None and len(first.boundary[1]) > 0
     err = np.linalg.norm(first.U - exact.U) / np.linalg.norm(exact.U)
     assert err < 0.25, err
     # the same handles and radius again (a drag), known to be slow: previewed again; a fast one is not
@@ -100,3 +104,51 @@ def test_a_click_is_not_previewed_and_its_first_large_drag_is(worker):
     exact = worker.replies.get(timeout=300)
     assert first.preview and first.request.id == exact.request.id and not exact.preview
     assert exact.stats["support_size"] >= worker.preview_support
+
+
+def test_the_apps_solver_process_previews_too():
+    """The app's solver runs in a daemon process, which may not start the proxy's build process: a thread
+    of it builds the proxy instead, and a slow solve sent through the process is previewed (it never was:
+    the build failed to start and previews were silently off)."""
+    from lqh.app.process import SolverProcess
+    V, F = lqh.icosphere(6)
+    w = SolverProcess(Mesh(V, F))
+    try:
+        t0 = time.monotonic()
+        while w.setting_up:
+            assert time.monotonic() - t0 < 300
+            w.pump(0.1)
+        previewed = False
+        for k in range(20):                      # until the proxy is built (a few seconds), then once more
+            w.submit(request(0, (0.0, 0.05 + 0.001 * k, 0.02), 0.3))
+            got = []
+            while not got or got[-1].preview:
+                assert time.monotonic() - t0 < 600
+                w.pump(0.05)
+                while not w.replies.empty():
+                    got.append(w.replies.get_nowait())
+            previewed = any(r.preview for r in got)
+            if previewed:
+                break
+            time.sleep(1.0)
+        assert previewed
+        assert got[-1].stats["status"] == "solved" and not got[-1].preview
+    finally:
+        w.stop()
+
+
+def test_a_job_started_in_a_daemon_process_runs_on_a_thread(monkeypatch):
+    import multiprocessing
+    import threading
+    from lqh.app import jobs
+
+    class Daemon:
+        daemon = True
+    monkeypatch.setattr(multiprocessing, "current_process", lambda: Daemon())
+    job, box = jobs.run_in_process(sum, [1, 2, 3])
+    assert isinstance(job, threading.Thread)
+    job.join(10)
+    assert box == {"out": 6}
+    job, box = jobs.run_in_process(int, "x")
+    job.join(10)
+    assert "ValueError" in box["error"] and "\n" not in box["error"]

@@ -109,13 +109,30 @@ def run_in_process(fn, *args, name="lqh-job"):
     notes"). ``fn`` and ``args`` must be picklable (a module-level function outside
     ``__main__``; small arguments: the spawn waits until the child has read them).
     """
+    import multiprocessing as mp
     box = {}
+    if mp.current_process().daemon:
+        # a daemon process (the app's solver process) may not start processes of its own; it is not
+        # the viewer's process either, so a thread of it serves
+        job = threading.Thread(target=_in_thread, args=(fn, args, box), name=name, daemon=True)
+        job.start()
+        return job, box
     job = _Job(name, box)
     try:
         job._conn, job._proc = spawn(_one_shot, (fn, args), name)
     except Exception as exc:
         box["error"] = f"could not start the {name} process ({type(exc).__name__}: {exc})"
     return job, box
+
+
+def _in_thread(fn, args, box):
+    """:func:`run_in_process`'s job on a thread: ``box`` gets ``"out"`` or a one-line ``"error"``."""
+    try:
+        box["out"] = fn(*args)
+    except LqhError as exc:
+        box["error"] = str(exc)
+    except Exception as exc:
+        box["error"] = f"{type(exc).__name__}: {exc}"
 
 
 def exit_reason(code):

@@ -171,7 +171,9 @@ class SolverWorker:
                  "support_size": int(np.count_nonzero(mag)), "iterations": 0, "kkt_residual": None,
                  "solve_seconds": pv.seconds, "lam": None if p.use_radius else p.lam,
                  "radius": p.radius if p.use_radius else None, "mode": p.mode}
-        return SolveReply(req, V=pv.V, U=pv.U, stats=stats, ok=True, magnitude=mag, preview=True)
+        b, inside = self._regions(np.flatnonzero(mag))          # coloured like the exact field
+        return SolveReply(req, V=pv.V, U=pv.U, stats=stats, ok=True, magnitude=mag, preview=True,
+                          boundary=None if b is None else (pv.V[b[0]], b[1]), inside=inside)
 
     def busy_seconds(self):
         """How long the running solve has been going (0 when idle)."""
@@ -258,13 +260,18 @@ class SolverWorker:
         sup = res.support
         mag = np.zeros(len(res.U))
         mag[sup] = np.sqrt((res.U[sup] ** 2).sum(axis=1))     # the work follows the support
+        b, inside = self._regions(sup)
+        return SolveReply(req, V=res.V, U=res.U, stats=stats, ok=res.ok, magnitude=mag,
+                          boundary=None if b is None else (res.V[b[0]], b[1]), inside=inside)
+
+    def _regions(self, sup):
+        """(the support's rim edges or None, the vertices inside it) for the moved vertices ``sup``.
+
+        The curve depends on the support only: a drag that keeps it (radius control, field mode,
+        small steps) reuses it instead of a connected-components pass over the mesh."""
         if self._boundary is None or not np.array_equal(self._boundary[0], sup):
-            # the curve depends on the support only: a drag that keeps it (radius control, field
-            # mode, small steps) reuses it instead of a connected-components pass over the mesh
-            moved = np.zeros(len(res.U), dtype=bool)
+            moved = np.zeros(len(self.mesh.V), dtype=bool)
             moved[sup] = True
             inside = support_inside(self.mesh.F, moved)
             self._boundary = (sup.copy(), rim_edges(self.mesh.F, moved, ~inside), np.flatnonzero(inside))
-        b, inside = self._boundary[1], self._boundary[2]
-        return SolveReply(req, V=res.V, U=res.U, stats=stats, ok=res.ok, magnitude=mag,
-                          boundary=None if b is None else (res.V[b[0]], b[1]), inside=inside)
+        return self._boundary[1], self._boundary[2]
