@@ -44,7 +44,9 @@ class SolverWorker:
         self.fault = None            # tests inject a callable(request) raising here
         self.setting_up = True             # the worker builds the default energy first
         self.stage = None                  # (what the set-up is doing, since when)
-        self._boundary = None              # (support, boundary_indices, inside ids) of the last reply
+        # (support, boundary_indices, inside ids) of the last exact reply and of the last preview: kept
+        # apart, so that a previewed drag at a fixed radius reuses both instead of alternating
+        self._boundary = {False: None, True: None}
         self._current = (None, 0.0)
         self.preview_support = PREVIEW_SUPPORT   # a solve expected to move this many vertices is previewed
         self._proxy = None                  # lqh.deform.preview.CoarseProxy, once built
@@ -171,7 +173,7 @@ class SolverWorker:
                  "support_size": int(np.count_nonzero(mag)), "iterations": 0, "kkt_residual": None,
                  "solve_seconds": pv.seconds, "lam": None if p.use_radius else p.lam,
                  "radius": p.radius if p.use_radius else None, "mode": p.mode}
-        b, inside = self._regions(np.flatnonzero(mag))          # coloured like the exact field
+        b, inside = self._regions(np.flatnonzero(mag), preview=True)     # coloured like the exact field
         return SolveReply(req, V=pv.V, U=pv.U, stats=stats, ok=True, magnitude=mag, preview=True,
                           boundary=None if b is None else (pv.V[b[0]], b[1]), inside=inside)
 
@@ -264,14 +266,16 @@ class SolverWorker:
         return SolveReply(req, V=res.V, U=res.U, stats=stats, ok=res.ok, magnitude=mag,
                           boundary=None if b is None else (res.V[b[0]], b[1]), inside=inside)
 
-    def _regions(self, sup):
+    def _regions(self, sup, preview=False):
         """(the support's rim edges or None, the vertices inside it) for the moved vertices ``sup``.
 
         The curve depends on the support only: a drag that keeps it (radius control, field mode,
         small steps) reuses it instead of a connected-components pass over the mesh."""
-        if self._boundary is None or not np.array_equal(self._boundary[0], sup):
+        kept = self._boundary[preview]
+        if kept is None or not np.array_equal(kept[0], sup):
             moved = np.zeros(len(self.mesh.V), dtype=bool)
             moved[sup] = True
             inside = support_inside(self.mesh.F, moved)
-            self._boundary = (sup.copy(), rim_edges(self.mesh.F, moved, ~inside), np.flatnonzero(inside))
-        return self._boundary[1], self._boundary[2]
+            kept = self._boundary[preview] = (sup.copy(), rim_edges(self.mesh.F, moved, ~inside),
+                                              np.flatnonzero(inside))
+        return kept[1], kept[2]
