@@ -43,7 +43,7 @@ GENERATED_LEVEL = 7
 #: calibration solves per target (each is a cold solve of about the target's size)
 CALIBRATION_STEPS = 6
 
-__all__ = ["TARGETS", "run_large", "format_large", "format_table", "default_large_workloads", "run_command"]
+__all__ = ["TARGETS", "run_large", "format_large", "format_table", "default_large_workloads", "run_command", "timed"]
 
 
 def default_large_workloads(meshes=(), names=()):
@@ -55,7 +55,8 @@ def default_large_workloads(meshes=(), names=()):
     return out
 
 
-def _timed(fn, repeats):
+def timed(fn, repeats=1):
+    """``(seconds, fn())``: the median of ``repeats`` timed calls (after a garbage collection each)."""
     times, out = [], None
     for _ in range(max(1, repeats)):
         gc.collect()
@@ -74,10 +75,10 @@ def lower_bounds(E, res, handle, p, lam, repeats=1):
     A = E.Q[S][:, S].tocsr()
     A.sort_indices()
     rhs = -(E.Q[S][:, C] @ np.array([p])) - 0.5 * lam * E.w[S] * np.sign(res.u[S])
-    t_lu, _ = _timed(lambda: splu_spd(A.tocsc()).solve(rhs), repeats)
+    t_lu, _ = timed(lambda: splu_spd(A.tocsc()).solve(rhs), repeats)
     t_ch = None
     if interior.available():
-        t_ch, _ = _timed(lambda: interior.SymbolicCholesky(A).solve(rhs), repeats)
+        t_ch, _ = timed(lambda: interior.SymbolicCholesky(A).solve(rhs), repeats)
     return t_lu, t_ch
 
 
@@ -105,7 +106,7 @@ def run_large(workloads, targets=TARGETS, repeats=1, p=1.0, progress=sys.stderr,
                 f = LocalizedField(V, F, ENERGY, DISCRETIZATION, "local", E=E)
                 return f, f.solve([handle], [p], lam)
 
-            t_cold, (field, res) = _timed(cold, repeats)
+            t_cold, (field, res) = timed(cold, repeats)
             # warm: lam +10% from the cold optimum; then p +5% from the optimum at the original values
             t0 = time.perf_counter()
             r_lam = field.solve([handle], [p], 1.1 * lam)

@@ -25,11 +25,10 @@ Columns (wall clock, this process, one run each):
 from __future__ import annotations
 
 import sys
-import time
 
 import numpy as np
 
-from lqh.bench.large import MAX_FRACTION, format_table, run_command
+from lqh.bench.large import MAX_FRACTION, format_table, run_command, timed
 from lqh.bench.solver import DISCRETIZATION, ENERGY, calibrate_lam, fmt_ms, fmt_ratio, pick_handle
 from lqh.core.energy import build_energy
 from lqh.core.fields import LocalizedField
@@ -57,12 +56,6 @@ def handle_patch(V, size=HANDLE_SIZE):
     return np.sort(np.argsort(np.linalg.norm(V - V[centre], axis=1), kind="stable")[:k])
 
 
-def _seconds(fn):
-    t0 = time.perf_counter()
-    out = fn()
-    return time.perf_counter() - t0, out
-
-
 def group_lower_bounds(E, U, support, handles):
     """(SuperLU, CHOLMOD or None) seconds of one factor-and-solve of ``Q_SS X = -Q_SC U_C`` with the
     non-zero columns of ``U``: the support system the group problem has to solve at least once."""
@@ -73,8 +66,8 @@ def group_lower_bounds(E, U, support, handles):
     A = E.Q[S][:, S].tocsr()
     A.sort_indices()
     rhs = -(E.Q[S][:, handles] @ U[handles][:, cols])
-    t_lu, _ = _seconds(lambda: splu_spd(A.tocsc()).solve(rhs))
-    t_ch = _seconds(lambda: interior.SymbolicCholesky(A).solve(rhs))[0] if interior.available() else None
+    t_lu, _ = timed(lambda: splu_spd(A.tocsc()).solve(rhs))
+    t_ch = timed(lambda: interior.SymbolicCholesky(A).solve(rhs))[0] if interior.available() else None
     return t_lu, t_ch
 
 
@@ -99,10 +92,10 @@ def _row(name, V, F, E, H, target, progress):
     def cold():
         d.set_handles([H])
         return d.deform(lam=lam, rotations=[R0])
-    t_cold, res = _seconds(cold)
-    t_lam, r_lam = _seconds(lambda: d.deform(lam=1.1 * lam, rotations=[R0]))
+    t_cold, res = timed(cold)
+    t_lam, r_lam = timed(lambda: d.deform(lam=1.1 * lam, rotations=[R0]))
     d.deform(lam=lam, rotations=[R0])                       # back to the cold optimum
-    t_step, r_step = _seconds(lambda: d.deform(lam=lam, rotations=[R1]))
+    t_step, r_step = timed(lambda: d.deform(lam=lam, rotations=[R1]))
     lb_lu, lb_ch = group_lower_bounds(E, res.U / d.scale, res.support, H)
     notes = []
     if not within:
